@@ -16,12 +16,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from tests.test_plant_law import PROFILE, profile_u, run  # noqa: E402
+
 from plant_fmu.hybrid import DriveIntegrator  # noqa: E402
 from plant_fmu.physics import DriveParameters  # noqa: E402
 from scenarios import build  # noqa: E402
+from scenarios.paths import FMU_DIR  # noqa: E402
 from tests.fmu_util import Instance  # noqa: E402
 from tests.reference_plant import simulate_reference  # noqa: E402
-from tests.test_plant_physics import PROFILE, profile_u, run  # noqa: E402
 
 P = DriveParameters()
 
@@ -56,7 +58,7 @@ def plain_step_times(n: int = 5000, repeats: int = 5) -> list[float]:
 def main() -> None:
     if build.missing_fmus():
         build.build_all()
-    path = build.FMU_DIR / "DrivePlant.fmu"
+    path = FMU_DIR / "DrivePlant.fmu"
     fmu = fmu_step_times(path)
     plain = plain_step_times()
     print("Speed at h = 1 ms over the 10 s reversing profile's first 5 s (median of 5 runs):")

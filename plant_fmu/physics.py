@@ -20,13 +20,15 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from fmu_common import rig
+
 DEAD_ZONE, SMOOTH_SHAFT = 1, 2
 COULOMB, SMOOTH_FRICTION = 1, 2
 
 
 @dataclass(frozen=True)
 class DriveParameters:
-    """Physical parameters of the rig (project defaults, SI units).
+    """Physical parameters of the drive, SI units (defaults: the rig of :mod:`fmu_common.rig`).
 
     Attributes
     ----------
@@ -62,20 +64,20 @@ class DriveParameters:
         ``COULOMB`` (eq. 3 with stiction, default) or ``SMOOTH_FRICTION`` (eq. 8).
     """
 
-    J1: float = 1.0e-3
-    J2: float = 2.0e-3
-    C: float = 2.0
-    delta: float = 0.02
-    alpha: float = 0.05
-    km: float = 0.1
-    ke: float = 0.1
-    R: float = 2.0
-    ka: float = 2.4
-    u_max: float = 24.0
+    J1: float = rig.J1
+    J2: float = rig.J2
+    C: float = rig.C
+    delta: float = rig.DELTA
+    alpha: float = rig.ALPHA
+    km: float = rig.KM
+    ke: float = rig.KE
+    R: float = rig.R
+    ka: float = rig.KA
+    u_max: float = rig.U_R_MAX
     d_shaft: float = 0.0
     d_load: float = 0.0
-    a: float = 30.0
-    b: float = 9.0
+    a: float = rig.SMOOTH_A
+    b: float = rig.SMOOTH_B
     shaft_model: int = DEAD_ZONE
     friction_model: int = COULOMB
 

@@ -1,13 +1,16 @@
 """The scenarios, as data: components, wiring, parameters, phases and variants.
 
-One description drives both the project's master (:mod:`scenarios.master`) and the SSP
-export (:mod:`scenarios.ssp`).
+One description drives the project's master (:mod:`scenarios.master`), the SSP export
+(:mod:`scenarios.interop.ssp`), the containers (:mod:`scenarios.build.container`) and the
+sweeps.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
+
+from fmu_common import rig
 
 COMPONENTS: dict[str, str] = {
     "plant": "DrivePlant",
@@ -69,10 +72,42 @@ class Scenario:
     connections: tuple[tuple[str, str], ...] = CONNECTIONS
     record: tuple[str, ...] = RECORD
 
-    def variant_parameters(self, label: str) -> dict[str, Any]:
-        """Parameters of one variant (the scenario's, overridden by the variant's)."""
-        overrides = dict(self.variants)[label]
-        return {**self.parameters, **overrides}
+    def variant_parameters(self, label: str = "", overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Parameters of one variant: the scenario's, the variant's, then ``overrides``, with the monitoring truth.
+
+        A backstepping controller's monitoring truth (``theta1_true``, ``theta2_true``, for its
+        output V) follows the plant's δ, α and J2, so a variant that changes the plant changes
+        the truth with it; explicit values are kept.
+        """
+        params = {**self.parameters, **dict(self.variants)[label], **(overrides or {})}
+        theta1, theta2 = true_theta(params)
+        truth = {f"{c}.{k}": v for c, m in self.components.items() if m == "BacksteppingController"
+                 for k, v in (("theta1_true", theta1), ("theta2_true", theta2))}
+        return {**truth, **params}
+
+    def shortened(self, stop_time: float) -> Scenario:
+        """The scenario over ``stop_time`` seconds, with its phases and switch instant scaled to fit."""
+        if stop_time == self.stop_time:
+            return self
+        k = stop_time / self.stop_time
+        params = dict(self.parameters)
+        if "switch.t_switch" in params:
+            params["switch.t_switch"] = params["switch.t_switch"] * k
+        phases = tuple(Phase(p.label, p.start * k, p.end * k) for p in self.phases)
+        return replace(self, stop_time=stop_time, parameters=params, phases=phases)
+
+
+#: The plant's parameters that define the unknowns θ1 = δ and θ2 = α/J2 of the controller.
+_PLANT_DEFAULTS = {"plant.delta": rig.DELTA, "plant.alpha": rig.ALPHA, "plant.J2": rig.J2}
+
+
+def true_theta(params: dict[str, Any]) -> tuple[float, float]:
+    """The plant's θ1 = δ [rad] and θ2 = α/J2 [rad/s²] under ``params`` (rig defaults otherwise).
+
+    The plant is the component ``plant``, as in every scenario of the catalog.
+    """
+    p = {k: float(params.get(k, v)) for k, v in _PLANT_DEFAULTS.items()}
+    return p["plant.delta"], p["plant.alpha"] / p["plant.J2"]
 
 
 def _switched(t_switch: float, stop: float) -> tuple[Phase, ...]:

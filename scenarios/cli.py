@@ -1,8 +1,14 @@
-"""Command line of the drive FMUs project.
+"""Command line of the drive FMUs project (``python -m scenarios``).
 
     python -m scenarios list
-    python -m scenarios run NAME [--out DIR] [--stop-time T] [--step H] [--set comp.param=value ...] [--no-plot]
+    python -m scenarios run NAME [--out DIR] [--stop-time T] [--step H] [--set COMP.PARAM=VALUE ...]
+                                 [--ordering {gauss-seidel,jacobi}] [--no-plot]
     python -m scenarios build [MODEL ...]
+    python -m scenarios libcosim NAME --out FILE.csv [--stop-time T] [--step H] [--set ...] [--record A,B]
+    python -m scenarios crosscheck --out DIR [--no-check]
+
+Each subcommand's work is done by the module of its job (:mod:`scenarios.run`,
+:mod:`scenarios.build`, :mod:`scenarios.interop`); this module only parses and prints.
 """
 
 from __future__ import annotations
@@ -14,12 +20,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from . import build
 from .catalog import SCENARIOS
 from .master import MasterError
 
 
-def _value(text: str) -> Any:
+def parse_value(text: str) -> Any:
+    """A parameter value typed on the command line: true/false, an integer or a float."""
     low = text.strip().lower()
     if low in ("true", "false"):
         return low == "true"
@@ -28,23 +34,24 @@ def _value(text: str) -> Any:
     except ValueError:
         pass
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
         raise ValueError(f"'{text}' is not a number or true/false") from None
-    return value
 
 
-def _assignment(text: str) -> tuple[str, Any]:
+def assignment(text: str) -> tuple[str, Any]:
+    """``comp.param=value`` as a (name, value) pair, for argparse."""
     if "=" not in text or "." not in text.split("=", 1)[0]:
         raise argparse.ArgumentTypeError(f"'{text}' is not of the form component.param=value")
     key, value = text.split("=", 1)
     try:
-        return key.strip(), _value(value)
+        return key.strip(), parse_value(value)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _positive(text: str) -> float:
+def positive(text: str) -> float:
+    """A finite number > 0, for argparse."""
     try:
         value = float(text)
     except ValueError:
@@ -52,6 +59,12 @@ def _positive(text: str) -> float:
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"{text} must be a finite number > 0")
     return value
+
+
+def _scenario(name: str):
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario '{name}' (have {', '.join(SCENARIOS)})")
+    return SCENARIOS[name]
 
 
 def _list(_args: argparse.Namespace) -> int:
@@ -62,21 +75,22 @@ def _list(_args: argparse.Namespace) -> int:
 
 
 def _build(args: argparse.Namespace) -> int:
-    known = [s.model_identifier for s in build.FMUS] + list(build.CONTAINERS)
+    from . import build
+    from .paths import ROOT
+
+    known = build.model_identifiers()
     unknown = set(args.names) - set(known)
     if unknown:
         raise ValueError(f"unknown FMU {', '.join(sorted(unknown))} (have {', '.join(known)})")
     for path in build.build_all(names=args.names or None):
-        print(f"built {path.relative_to(build.ROOT)}")
+        print(f"built {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")
     return 0
 
 
 def _run(args: argparse.Namespace) -> int:
-    from .runner import run_scenario
+    from .run import run_scenario
 
-    if args.name not in SCENARIOS:
-        raise ValueError(f"unknown scenario '{args.name}' (have {', '.join(SCENARIOS)})")
-    scenario = SCENARIOS[args.name]
+    scenario = _scenario(args.name)
     out = Path(args.out or Path("out") / args.name)
     started = time.perf_counter()
     report = run_scenario(scenario, out, stop_time=args.stop_time, step=args.step, overrides=dict(args.set),
@@ -96,25 +110,74 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _libcosim(args: argparse.Namespace) -> int:
+    from .interop.libcosim import DEFAULT_RECORD, run_libcosim
+    from .results import write_csv
+
+    scenario = _scenario(args.name)
+    if args.stop_time is not None:
+        scenario = scenario.shortened(args.stop_time)
+    record = tuple(args.record.split(",")) if args.record else DEFAULT_RECORD
+    result = run_libcosim(scenario, step=args.step, record=record,
+                          parameters=scenario.variant_parameters("", dict(args.set)))
+    write_csv(args.out, result)
+    print(f"{args.out}: {len(result.time)} samples of {len(record)} signals, 0 to {result.time[-1]:g} s")
+    return 0
+
+
+def _crosscheck(args: argparse.Namespace) -> int:
+    from .interop.crosscheck import check_crosscheck, export_crosscheck
+
+    for folder in export_crosscheck(args.out):
+        print(folder)
+    if args.no_check:
+        return 0
+    problems = check_crosscheck(args.out)
+    for p in problems:
+        print(f"problem: {p}", file=sys.stderr)
+    print(f"cross-check: {'passed' if not problems else f'{len(problems)} problems'} "
+          f"(report {Path(args.out) / 'report.html'})")
+    return 1 if problems else 0
+
+
+def _run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("name", help="scenario name, see `list`")
+    p.add_argument("--stop-time", type=positive,
+                   help="shorter or longer run [s]; the switch instant and phases scale with it")
+    p.add_argument("--step", type=positive, help="communication step [s] (default 1e-3)")
+    p.add_argument("--set", action="append", default=[], type=assignment, metavar="COMP.PARAM=VALUE",
+                   help="override a parameter, e.g. --set plant.delta=0.03 (repeatable)")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the process exit code."""
     parser = argparse.ArgumentParser(prog="python -m scenarios", description="Drive FMUs: scenarios and build.")
     sub = parser.add_subparsers(dest="command", required=True)
     sub.add_parser("list", help="list the scenarios").set_defaults(func=_list)
+
     p_run = sub.add_parser("run", help="run a scenario (builds missing FMUs first)")
-    p_run.add_argument("name", help="scenario name, see `list`")
+    _run_options(p_run)
     p_run.add_argument("--out", help="output folder (default out/NAME)")
-    p_run.add_argument("--stop-time", type=_positive,
-                       help="shorter or longer run [s]; the switch instant and phases scale with it")
-    p_run.add_argument("--step", type=_positive, help="communication step [s] (default 1e-3)")
-    p_run.add_argument("--set", action="append", default=[], type=_assignment, metavar="COMP.PARAM=VALUE",
-                       help="override a parameter, e.g. --set plant.delta=0.03 (repeatable)")
-    p_run.add_argument("--ordering", choices=("gauss-seidel", "jacobi"), default="gauss-seidel")
+    p_run.add_argument("--ordering", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+                       help="the master's evaluation order (default gauss-seidel)")
     p_run.add_argument("--no-plot", action="store_true", help="skip the figure")
     p_run.set_defaults(func=_run)
+
     p_build = sub.add_parser("build", help="build every FMU into fmus/")
     p_build.add_argument("names", nargs="*", help="model identifiers to build (default: all)")
     p_build.set_defaults(func=_build)
+
+    p_lc = sub.add_parser("libcosim", help="run a scenario's SSP in libcosim and write the signals as CSV")
+    _run_options(p_lc)
+    p_lc.add_argument("--record", help="comma-separated signals (default: the Real and Integer ones)")
+    p_lc.add_argument("--out", type=Path, required=True, help="CSV file to write")
+    p_lc.set_defaults(func=_libcosim, step=1e-3)
+
+    p_xc = sub.add_parser("crosscheck", help="export the FMUs in the FMI cross-check layout and check them")
+    p_xc.add_argument("--out", type=Path, required=True, help="folder of the cross-check tree")
+    p_xc.add_argument("--no-check", action="store_true", help="only export, do not run FMPy's cross-check")
+    p_xc.set_defaults(func=_crosscheck)
+
     args = parser.parse_args(argv)
     try:
         return args.func(args)

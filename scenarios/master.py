@@ -32,7 +32,7 @@ import hashlib
 import math
 import shutil
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,9 +40,9 @@ import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave, fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference, fmi2Warning
 
-from .build import FMU_DIR
+from .paths import EXTRACT_DIR, FMU_DIR
+from .results import RunResult
 
-EXTRACT_DIR = FMU_DIR / ".extracted"
 # FMI type -> ctypes element type and the suffix of fmi2Get*/fmi2Set*
 _CTYPES = {"Real": (fmi2Real, "Real"), "Integer": (fmi2Integer, "Integer"), "Enumeration": (fmi2Integer, "Integer"),
            "Boolean": (fmi2Boolean, "Boolean")}
@@ -61,16 +61,6 @@ class Component:
     fmu: FMU2Slave
     variables: dict[str, Any]  # name -> fmpy ModelVariable
     feedthrough: dict[str, set[str]]  # output -> inputs it reads directly
-
-
-@dataclass
-class RunResult:
-    """Recorded signals: ``data[name]`` arrays sampled at ``time``; ``stopped`` says why a run ended early."""
-
-    time: np.ndarray
-    data: dict[str, np.ndarray]
-    stopped: str | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def extracted(path: Path) -> str:

@@ -13,14 +13,14 @@ from typing import Any
 
 import numpy as np
 
-from controller_fmu import backstepping as bs
-from controller_fmu import pid, reference, switch
-from controller_fmu.adaptive import BacksteppingLaw, Reference
-from controller_fmu.switch_fmu import TIME_TOLERANCE
+from controller_fmu.backstepping import law as bs
+from controller_fmu.backstepping.sampled import BacksteppingLaw, Reference
+from controller_fmu.pid import law as pid
+from controller_fmu.switch import law as switch
+from fmu_common import rig
 from plant_fmu.hybrid import DriveIntegrator
 from plant_fmu.physics import DriveParameters
-
-_ABC_PLANT = ("J1", "J2", "C", "km", "ke", "R", "ka")
+from reference_fmu import signals as reference
 
 
 def _pick(params: dict[str, Any], comp: str, names) -> dict[str, Any]:
@@ -33,12 +33,11 @@ def simulate_closed_loop(params: dict[str, Any], stop_time: float, h: float) -> 
     p = DriveParameters(**_pick(params, "plant", {f.name for f in fields(DriveParameters)}))
     rp = reference.ReferenceParameters(**_pick(params, "ref", {f.name for f in fields(reference.ReferenceParameters)}))
     gains = pid.PidGains(**_pick(params, "pid", {f.name for f in fields(pid.PidGains)}))
-    abc = {"J1": 1e-3, "J2": 2e-3, "C": 2.0, "km": 0.1, "ke": 0.1, "R": 2.0, "ka": 2.4, "variant": 0,
-           "paper_reading": 0, "u_max": 10.0, "theta1_0": 0.0, "theta2_0": 0.0}
+    abc = {**rig.KNOWN, "variant": 0, "paper_reading": 0, "u_max": rig.U_A_MAX, "theta1_0": 0.0, "theta2_0": 0.0}
     abc.update(_pick(params, "abc", set(abc) | {f.name for f in fields(bs.BacksteppingGains)}))
     bg = bs.BacksteppingGains(**{f.name: abc.get(f.name, getattr(bs.BacksteppingGains(), f.name))
                                  for f in fields(bs.BacksteppingGains)})
-    law = BacksteppingLaw(bs.KnownCoefficients.from_plant(**{k: abc[k] for k in _ABC_PLANT}), bg,
+    law = BacksteppingLaw(bs.KnownCoefficients.from_plant(**{k: abc[k] for k in rig.KNOWN}), bg,
                           abc["variant"], abc["paper_reading"], abc["u_max"])
     sw = {"t_switch": 50.0, "T_blend": 0.0, "select_mode": 0}
     sw.update(_pick(params, "switch", set(sw)))
@@ -62,7 +61,7 @@ def simulate_closed_loop(params: dict[str, Any], stop_time: float, h: float) -> 
         y_meas = pid.select_measurement(w1, w2, gains)
         u_pid = pid.pid_output(pid_state, ref.yd, y_meas, 0.0, True, gains)
         u_abc = law.command(law.evaluate(x, theta, ref))
-        u, active = switch.switch_output(t + TIME_TOLERANCE, u_pid, u_abc, sw["t_switch"], sw["T_blend"],
+        u, active = switch.switch_output(t + switch.TIME_TOLERANCE, u_pid, u_abc, sw["t_switch"], sw["T_blend"],
                                          sw["select_mode"], 0)
         for key, v in (("plant.omega1", w1), ("plant.omega2", w2), ("plant.q2", q2), ("switch.u", u),
                        ("abc.theta1_hat", theta[0]), ("abc.theta2_hat", theta[1]), ("pid.u", u_pid),

@@ -6,6 +6,7 @@ import subprocess
 import sys
 import zipfile
 
+import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
@@ -40,8 +41,12 @@ def test_descriptions_units_and_structure(fmus, name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_simulate_with_defaults(fmus, name):
+    """fmpy's defaults (the DefaultExperiment's step, no inputs): every step recorded, every output finite."""
+    md = read_model_description(fmus[name])
     result = simulate_fmu(fmus[name], stop_time=1.0)
-    assert len(result) > 10
+    assert len(result) == round(1.0 / float(md.defaultExperiment.stepSize)) + 1
+    outputs = [v.name for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    assert outputs and all(np.all(np.isfinite(result[n])) for n in outputs)
 
 
 def test_module_names_are_unique_per_fmu(fmus):
@@ -78,30 +83,50 @@ def test_all_fmus_in_one_process_run_their_own_code(fmus):
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_bad_step_size_is_an_error_for_every_fmu(fmus, name):
+@pytest.mark.parametrize("h", [0.0, -1e-3, float("nan"), float("inf")])
+def test_bad_step_size_is_an_error_for_every_fmu(fmus, name, h):
     inst = Instance(fmus[name])
-    inst.init()
+    inst.init(MOVING[name])
+    reals = _real_outputs(inst)
+    before = inst.fmu.getReal(reals)
     with pytest.raises(Exception, match="status 3"):
-        inst.fmu.doStep(0.0, 0.0)
-    inst.fmu.doStep(0.0, 1e-3)
+        inst.fmu.doStep(0.0, h)
+    assert any("step size" in m for m in inst.errors()), inst.log
+    assert inst.fmu.getReal(reals) == before
+    inst.fmu.doStep(0.0, 1e-3)  # the host can go on
     inst.free()
+
+
+#: Start values under which every FMU's outputs move within the first 0.1 s, so that a state
+#: test that restored nothing would fail.
+MOVING = {
+    "DrivePlant": {"u_a": 3.0},
+    "BacksteppingController": {"omega2": 9.5, "x2": 0.045, "x3": 0.2, "y_d": 10.0, "theta1_0": 0.01, "theta2_0": 20.0},
+    "PIDController": {"r": 10.0, "omega1": 9.0, "omega2": 9.0},
+    "ControlSwitch": {"u_pid": 1.0, "u_abc": 2.0, "t_switch": 0.06, "T_blend": 0.03},
+    "ReferenceGenerator": {"amplitude": 2.0, "period": 0.2, "M_step": 0.1, "t_load": 0.08},
+}
+
+
+def _real_outputs(inst: Instance) -> list[int]:
+    return [v.valueReference for v in inst.md.modelVariables if v.type == "Real" and v.causality == "output"]
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_state_round_trip_every_fmu(fmus, name):
     inst = Instance(fmus[name])
-    inst.init()
-    reals = [v.valueReference for v in inst.md.modelVariables if v.type == "Real" and v.causality == "output"]
-    inputs = [v for v in inst.md.modelVariables if v.type == "Real" and v.causality == "input"]
-    for k, v in enumerate(inputs):
-        inst.fmu.setReal([v.valueReference], [1.0 + k])
+    inst.init(MOVING[name])
+    reals = _real_outputs(inst)
     for k in range(50):
         inst.fmu.doStep(k * 1e-3, 1e-3)
     saved = inst.fmu.getFMUstate()
+    at_save = inst.fmu.getReal(reals)
     for k in range(50, 100):
         inst.fmu.doStep(k * 1e-3, 1e-3)
     first = inst.fmu.getReal(reals)
+    assert first != at_save  # the state moved: restoring it is a real test
     inst.fmu.setFMUstate(saved)
+    assert inst.fmu.getReal(reals) == at_save
     for k in range(50, 100):
         inst.fmu.doStep(k * 1e-3, 1e-3)
     assert inst.fmu.getReal(reals) == first

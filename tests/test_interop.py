@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 
 from scenarios.catalog import SCENARIOS
-from scenarios.master import Master
-from scenarios.runner import shortened
+from scenarios.results import read_csv
+from tests.closed_loop import COMPARED, max_scaled_difference, run_master
 
-COMPARED = ("plant.omega1", "plant.omega2", "plant.q2", "switch.u", "abc.theta1_hat", "abc.theta2_hat")
+pytestmark = pytest.mark.slow  # other tools in child processes, long runs
+
 T = 2.0  # shortened runs: the switch at 1 s
 
 needs_libcosim = pytest.mark.skipif(importlib.util.find_spec("libcosimpy") is None,
@@ -26,25 +27,9 @@ needs_toolbox = pytest.mark.skipif(importlib.util.find_spec("fmu_manipulation_to
                                    reason="fmu-manipulation-toolbox is not installed (pip install -e '.[test]')")
 
 
-def _master(scenario, ordering, record=COMPARED, time_grid="ns", step=1e-3):
-    master = Master(scenario.components, list(scenario.connections), scenario.parameters, ordering=ordering)
-    master.jacobi_time_grid = time_grid
-    return master.run(scenario.stop_time, step, record=list(record), output_interval=1e-3)
-
-
-def _max_scaled(a: dict, b: dict, keys) -> float:
-    return max(float(np.max(np.abs(a[k] - b[k]))) / max(1.0, float(np.max(np.abs(b[k])))) for k in keys)
-
-
-def _read_csv(path):
-    from scenarios.libcosim_run import _read_csv
-
-    return _read_csv(path)
-
-
 # ------------------------------------------------------------------------------------------ SSP
 def test_ssp_uses_the_standard_prefixes(fmus, tmp_path):
-    from scenarios.ssp import export_ssp
+    from scenarios.interop.ssp import export_ssp
 
     path = export_ssp(SCENARIOS["paper"], tmp_path / "p.ssp")
     with zipfile.ZipFile(path) as z:
@@ -58,33 +43,33 @@ def test_ssp_uses_the_standard_prefixes(fmus, tmp_path):
 @needs_libcosim
 @pytest.mark.parametrize("name", ["paper", "tracking"])
 def test_libcosim_reproduces_the_master_jacobi(fmus, tmp_path, name):
-    from scenarios.libcosim_run import run_libcosim
+    from scenarios.interop.libcosim import run_libcosim
 
-    scenario = shortened(SCENARIOS[name], T)
+    scenario = SCENARIOS[name].shortened(T)
     if name == "paper":  # through the command line
         out = tmp_path / "lc.csv"
-        proc = subprocess.run([sys.executable, "-m", "scenarios.libcosim_run", name, "--stop-time", str(T),
+        proc = subprocess.run([sys.executable, "-m", "scenarios", "libcosim", name, "--stop-time", str(T),
                                "--record", ",".join(COMPARED), "--out", str(out)],
                               capture_output=True, text=True, timeout=300)
         assert proc.returncode == 0, proc.stderr
-        time, data = _read_csv(out)
+        time, data = read_csv(out)
     else:
         lc = run_libcosim(scenario, record=COMPARED)
         time, data = lc.time, lc.data
-    jacobi = _master(scenario, "jacobi")
+    jacobi = run_master(scenario, "jacobi")
     assert len(time) == round(T / 1e-3) + 1
     np.testing.assert_array_equal(time, jacobi.time)
-    assert _max_scaled(data, jacobi.data, COMPARED) <= 1e-9  # measured: 0 (bit for bit)
+    assert max_scaled_difference(data, jacobi.data, COMPARED) <= 1e-9  # measured: 0 (bit for bit)
     # Gauss-Seidel is another scheme: the same system, visibly different over the transients
-    gs = _master(scenario, "gauss-seidel")
-    assert _max_scaled(data, gs.data, COMPARED) > 1e-4
+    gs = run_master(scenario, "gauss-seidel")
+    assert max_scaled_difference(data, gs.data, COMPARED) > 1e-4
     # both controllers ran
     assert np.any(data["abc.theta2_hat"] != 0.0)
 
 
 @needs_libcosim
 def test_libcosim_refuses_enumerations_it_would_ignore(fmus):
-    from scenarios.libcosim_run import LibcosimError, run_libcosim
+    from scenarios.interop.libcosim import LibcosimError, run_libcosim
 
     with pytest.raises(LibcosimError, match="abc.variant"):
         run_libcosim("paper-as-printed", stop_time=T)
@@ -94,7 +79,7 @@ def test_host_environment_preloads_libpython():
     import os
     import sysconfig
 
-    from scenarios.libcosim_run import host_environment
+    from scenarios.interop.libcosim import host_environment
 
     env = host_environment({"PYTHONPATH": "/x"})
     lib = os.path.join(sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY"))
@@ -107,7 +92,7 @@ def test_host_environment_preloads_libpython():
 @pytest.fixture(scope="module")
 def closed_loops(fmus, tmp_path_factory):
     pytest.importorskip("fmu_manipulation_toolbox")
-    from scenarios.container import build_closed_loop
+    from scenarios.build.container import build_closed_loop
 
     out = tmp_path_factory.mktemp("container")
     return {ref: build_closed_loop(out, ref) for ref in ("internal", "external")}
@@ -119,7 +104,7 @@ def _fmpy_simulate(fmu, out, *extra):
                           capture_output=True, text=True, timeout=300)
     rows = len(out.read_text().splitlines()) if out.exists() else None
     assert proc.returncode == 0, f"rc {proc.returncode}, output rows {rows}: {proc.stderr}{proc.stdout}"
-    time, data = _read_csv(out)
+    time, data = read_csv(out)
     names = {"omega1": "plant.omega1", "omega2": "plant.omega2", "q2": "plant.q2", "u_a": "switch.u",
              "theta1_hat": "abc.theta1_hat", "theta2_hat": "abc.theta2_hat"}
     return time, {names[k]: v for k, v in data.items() if k in names}
@@ -150,7 +135,7 @@ def test_closed_loop_container_is_valid(closed_loops):
 @pytest.mark.parametrize("case", ["paper", "tracking", "external"])
 def test_closed_loop_container_is_the_master_jacobi(closed_loops, tmp_path, case):
     name = "tracking" if case == "tracking" else "paper"
-    scenario = shortened(SCENARIOS[name], T)
+    scenario = SCENARIOS[name].shortened(T)
     start = ["--start-values", "t_switch", repr(scenario.parameters["switch.t_switch"])]
     if case == "tracking":
         start += ["y0", "0", "amplitude", "10", "period", "10"]
@@ -162,17 +147,17 @@ def test_closed_loop_container_is_the_master_jacobi(closed_loops, tmp_path, case
     time, data = _fmpy_simulate(fmu, tmp_path / "out.csv", *start)
     # The container runs the master's Jacobi scheme at its internal step, with time k*h
     # (not libcosim's nanoseconds)
-    from scenarios.container import STEP
+    from scenarios.build.container import STEP
 
-    jacobi = _master(scenario, "jacobi", time_grid="kh", step=STEP)
+    jacobi = run_master(scenario, "jacobi", time_grid="kh", step=STEP, output_interval=1e-3)
     np.testing.assert_array_equal(time, jacobi.time)
-    assert _max_scaled(data, jacobi.data, COMPARED) <= 1e-9  # measured: 0 (bit for bit)
-    assert _max_scaled(data, _master(scenario, "gauss-seidel").data, COMPARED) > 1e-4
+    assert max_scaled_difference(data, jacobi.data, COMPARED) <= 1e-9  # measured: 0 (bit for bit)
+    assert max_scaled_difference(data, run_master(scenario, "gauss-seidel").data, COMPARED) > 1e-4
 
 
 # ------------------------------------------------------------------------------------------ cross-check
 def test_crosscheck_export_passes_fmpy_cross_check(fmus, tmp_path):
-    from scenarios.crosscheck import PROFILES, check_crosscheck, export_crosscheck
+    from scenarios.interop.crosscheck import PROFILES, check_crosscheck, export_crosscheck
 
     folders = export_crosscheck(tmp_path)
     assert sorted(f.name for f in folders) == sorted(PROFILES)

@@ -10,21 +10,21 @@ import pytest
 
 from scenarios.catalog import SCENARIOS
 from scenarios.master import Master, MasterError
-from scenarios.runner import run_scenario, shortened
+from scenarios.run import run_scenario
+from tests.closed_loop import COMPARED, run_master
 from tests.reference_loop import simulate_closed_loop
-
-COMPARED = ("plant.omega1", "plant.omega2", "plant.q2", "switch.u", "abc.theta1_hat", "abc.theta2_hat")
 
 
 def _master(scenario, params=None, ordering="gauss-seidel"):
-    return Master(scenario.components, list(scenario.connections), params or scenario.parameters, ordering=ordering)
+    params = scenario.variant_parameters() if params is None else params
+    return Master(scenario.components, list(scenario.connections), params, ordering=ordering)
 
 
 @pytest.mark.parametrize("name", ["paper", "tracking", "disturbance"])
 def test_master_matches_monolithic_reference(fmus, name):
-    scenario = shortened(SCENARIOS[name], 2.0)
-    res = _master(scenario).run(scenario.stop_time, 1e-3, record=list(COMPARED))
-    ref = simulate_closed_loop(scenario.parameters, scenario.stop_time, 1e-3)
+    scenario = SCENARIOS[name].shortened(2.0)
+    res = run_master(scenario)
+    ref = simulate_closed_loop(scenario.variant_parameters(), scenario.stop_time, 1e-3)
     assert res.stopped is None
     for key in COMPARED:
         scale = max(1.0, float(np.max(np.abs(ref[key]))))
@@ -64,9 +64,9 @@ def test_wiring_errors_are_clear(fmus):
 
 
 def test_bad_parameter_ends_with_a_clear_message(fmus):
-    scenario = shortened(SCENARIOS["paper"], 0.1)
+    scenario = SCENARIOS["paper"].shortened(0.1)
     with pytest.raises(MasterError, match="plant.*refused"):
-        _master(scenario, {**scenario.parameters, "plant.J1": -1.0}).run(0.1, 1e-3, record=["plant.omega1"])
+        _master(scenario, scenario.variant_parameters("", {"plant.J1": -1.0})).run(0.1, 1e-3, record=["plant.omega1"])
 
 
 def test_jacobi_is_close_to_gauss_seidel_under_pid(fmus):
@@ -75,7 +75,7 @@ def test_jacobi_is_close_to_gauss_seidel_under_pid(fmus):
     The backstepping loop does not tolerate the extra delay of Jacobi: its x3 channel
     chatters at the Nyquist frequency (see INTEROP.md). Gauss-Seidel is the master's default.
     """
-    scenario = shortened(SCENARIOS["paper"], 1.0)
+    scenario = SCENARIOS["paper"].shortened(1.0)
     gs = _master(scenario).run(1.0, 1e-3, record=["plant.omega2", "switch.u"])
     jc = _master(scenario, ordering="jacobi").run(1.0, 1e-3, record=["plant.omega2", "switch.u"])
     pid_phase = gs.time < 0.5
@@ -115,7 +115,7 @@ def test_ssp_export_is_valid_and_complete(fmus, tmp_path):
 
     from fmpy.ssp.ssd import read_ssd
 
-    from scenarios.ssp import export_ssp
+    from scenarios.interop.ssp import export_ssp
 
     scenario = SCENARIOS["disturbance"]
     path = export_ssp(scenario, tmp_path / "d.ssp")

@@ -1,16 +1,17 @@
-"""DrivePlant.fmu through fmpy: validation, simulation, instances, state, bad input."""
+"""DrivePlant.fmu through fmpy: dependencies, simulation against the plain integrator, instances, state, bad input.
+
+What every FMU must pass (validation, units, documentation) is in ``tests/test_all_fmus.py``.
+"""
 
 from __future__ import annotations
 
 import math
 import subprocess
 import sys
-import zipfile
 
 import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
-from fmpy.validation import validate_fmu
 
 from plant_fmu.hybrid import DriveIntegrator
 from plant_fmu.physics import DriveParameters
@@ -24,17 +25,8 @@ def plant(fmus):
     return fmus["DrivePlant"]
 
 
-def test_validates_with_zero_problems(plant):
-    assert validate_fmu(str(plant)) == []
-
-
-def test_model_description_units_dependencies_experiment(plant):
+def test_dependencies_and_capabilities(plant):
     md = read_model_description(plant)
-    units = {u.name for u in md.unitDefinitions}
-    for v in md.modelVariables:
-        assert v.description, v.name
-        if v.type == "Real" and v.name != "ka":
-            assert v.unit in units, v.name
     deps = {u.variable.name: sorted(d.name for d in u.dependencies) for u in md.outputs}
     assert deps["Ir"] == ["u_a"]
     assert deps["Mf"] == ["M_load"]
@@ -42,11 +34,9 @@ def test_model_description_units_dependencies_experiment(plant):
         assert deps[name] == [], name
     assert {u.variable.name for u in md.initialUnknowns} == {v.name for v in md.modelVariables
                                                              if v.causality == "output"}
-    assert md.defaultExperiment.stepSize == "0.001" or float(md.defaultExperiment.stepSize) == 1e-3
+    assert float(md.defaultExperiment.stepSize) == 1e-3
     assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
-    with zipfile.ZipFile(plant) as z:
-        names = z.namelist()
-    assert "documentation/index.html" in names and "resources/requirements.txt" in names
+    assert md.coSimulation.canHandleVariableCommunicationStepSize
 
 
 def test_simulate_defaults_and_steady_state(plant):
@@ -102,11 +92,17 @@ def test_two_instances_stay_independent(plant):
 
 
 def test_instantiate_free_many_times(plant):
+    """Each new instance starts from its own initial state, whatever the earlier ones did."""
+    seen = []
     for k in range(5):
         inst = Instance(plant, f"i{k}")
-        inst.init({"u_a": 1.0})
-        inst.fmu.doStep(0.0, 1e-3)
+        inst.init({"u_a": 1.0 + k % 2})
+        for j in range(10):
+            inst.fmu.doStep(j * 1e-3, 1e-3)
+        seen.append(inst.get("q1", "omega1")[0])
         inst.free()
+    assert seen[0] > 0.0 and seen[1] > seen[0]
+    assert seen[0::2] == [seen[0]] * 3 and seen[1::2] == [seen[1]] * 2
 
 
 def test_state_round_trip_is_bit_identical(plant):
@@ -170,17 +166,6 @@ def test_non_finite_input_is_rejected_and_state_kept(plant, u_a):
     inst.set("u_a", 2.0)
     inst.fmu.doStep(1e-3, 1e-3)  # the host can go on
     assert inst.get("q1")[0] > before[0]
-    inst.free()
-
-
-@pytest.mark.parametrize("h", [0.0, -1e-3, float("nan"), float("inf")])
-def test_bad_step_size_is_rejected(plant, h):
-    inst = Instance(plant)
-    inst.init({"u_a": 2.0})
-    with pytest.raises(Exception, match="status 3"):
-        inst.fmu.doStep(0.0, h)
-    assert any("step size" in m for m in inst.errors())
-    assert inst.get("q1") == [0.0]
     inst.free()
 
 

@@ -1,0 +1,158 @@
+"""FMI 2.0 Co-Simulation adapter of the adaptive backstepping controller: ``fmus/BacksteppingController.fmu``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pythonfmu import Boolean, DefaultExperiment, Integer
+
+from fmu_common import rig
+from fmu_common.slave import DriveSlave, Enumeration
+
+from . import law as bs
+from .sampled import BacksteppingLaw, Reference
+
+_PLANT = {
+    "J1": ("kg.m2", "Motor inertia J1 (known)"),
+    "J2": ("kg.m2", "Load inertia J2 (known)"),
+    "C": ("N.m/rad", "Shaft stiffness C (known)"),
+    "km": ("N.m/A", "Motor torque constant km (known)"),
+    "ke": ("V.s/rad", "Back-EMF constant ke (known)"),
+    "R": ("Ohm", "Armature resistance R (known)"),
+    "ka": ("1", "Amplifier gain ka (known)"),
+}
+_GAINS = {
+    "c1": ("s", "Step-1 gain c1"),
+    "c2": ("1/s", "Step-2 gain c2"),
+    "c3": ("1/s", "Step-3 gain c3"),
+    "gamma": ("1", "Adaptation gain gamma of theta1_hat"),
+    "beta": ("1", "Adaptation gain beta of theta2_hat"),
+    "a": ("1/rad", "Smoothing a of the dead zone in the design model"),
+    "b": ("s/rad", "Smoothing b of the friction in the design model"),
+    "theta1_max": ("rad", "Projection bound of theta1_hat; a*theta1_max < 1"),
+}
+_INPUTS = (
+    ("omega2", "rad/s", "Load speed x1 = omega2"),
+    ("x2", "rad", "Shaft twist x2 = q1 - q2"),
+    ("x3", "rad/s", "Twist rate x3 = omega1 - omega2"),
+    ("y_d", "rad/s", "Load speed reference y_d"),
+    ("dy_d", "rad/s2", "First derivative of y_d"),
+    ("d2y_d", "rad/s3", "Second derivative of y_d"),
+    ("d3y_d", "rad/s4", "Third derivative of y_d"),
+)
+
+
+class BacksteppingController(DriveSlave):
+    """Adaptive backstepping load-speed controller with online estimates of delta and alpha/J2."""
+
+    description = ("Adaptive backstepping load-speed control of the backlash drive: variant 0 corrected "
+                   "(tuning functions, projection), variant 1 the paper's eqs. (38)+(41) as printed")
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
+    enumerations = (
+        Enumeration("Variant", "Control and adaptation law", (
+            ("corrected", "Chain-rule-correct design with tuning functions and projection (default)"),
+            ("paper", "Eqs. (38) and (41) exactly as printed"),
+        ), first=0),
+    )
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        for name, (unit, text) in _PLANT.items():
+            self.add(name, rig.KNOWN[name], causality="parameter", unit=unit, description=f"{text} [{unit}]")
+        self.add_parameters(_GAINS, bs.BacksteppingGains(), variability="tunable")
+        self.add("u_max", rig.U_A_MAX, causality="parameter", variability="tunable", unit="V",
+                 description="Output limit |u_a| <= u_max [V]")
+        self.add("variant", 0, causality="parameter", enumeration="Variant",
+                 description="0 corrected design (default), 1 the paper's law as printed")
+        self.add("paper_reading", 0, causality="parameter", kind=Integer,
+                 description="Variant 1 only: 0 eq. (38) literally, 1 with the tanh of eq. (37) (see readme)")
+        self.add("theta1_0", 0.0, causality="parameter", unit="rad", description="Initial estimate of delta [rad]")
+        self.add("theta2_0", 0.0, causality="parameter", unit="rad/s2",
+                 description="Initial estimate of alpha/J2 [rad/s2]")
+        self.add("theta1_true", rig.THETA1, causality="parameter", variability="tunable", unit="rad",
+                 description="The plant's true theta1 = delta, used only for the monitoring output V [rad]")
+        self.add("theta2_true", rig.THETA2, causality="parameter", variability="tunable", unit="rad/s2",
+                 description="The plant's true theta2 = alpha/J2, used only for the monitoring output V [rad/s2]")
+        for name, unit, text in _INPUTS:
+            self.add(name, 0.0, causality="input", unit=unit, description=f"{text} [{unit}]")
+        self.add("enable", True, causality="input", kind=Boolean,
+                 description="True while this controller drives the plant; false: no adaptation (see track)")
+        self.add("u_applied", 0.0, causality="input", unit="V",
+                 description="Voltage applied to the plant by the active controller; tracked while disabled [V]")
+        self.add("track", True, causality="parameter", variability="tunable", kind=Boolean,
+                 description="While disabled: true, the estimates track the applied voltage (bumpless "
+                             "hand-over); false, they stay frozen")
+        self.theta = (0.0, 0.0)
+        inputs = tuple(n for n, _, _ in _INPUTS)
+        self.add("u_a", causality="output", unit="V", description="Command u_a, limited to +-u_max [V]",
+                 depends_on=inputs, getter=lambda: self.law().command(self._evaluate()))
+        for name, unit, index in (("z1", "rad/s", 1), ("z2", "rad", 2), ("z3", "rad/s", 3)):
+            self.add(name, causality="output", unit=unit, description=f"Backstepping error {name} [{unit}]",
+                     depends_on=inputs, getter=lambda i=index: float(self._evaluate()[i]))
+        self.add("V", causality="output", unit="1", depends_on=inputs, getter=self._lyapunov,
+                 description="Lyapunov function z1^2/(2a1) + z2^2/2 + z3^2/2 + xi1^2/(2gamma) + xi2^2/(2beta), "
+                             "mixed units, xi from theta1_true and theta2_true")
+        self.add("theta1_hat", causality="output", unit="rad", description="Estimate of theta1 = delta [rad]",
+                 depends_on=(), getter=lambda: self.theta[0])
+        self.add("theta2_hat", causality="output", unit="rad/s2", description="Estimate of theta2 = alpha/J2 [rad/s2]",
+                 depends_on=(), getter=lambda: self.theta[1])
+
+    def law(self) -> BacksteppingLaw:
+        """The controller as currently parameterized."""
+        def make() -> BacksteppingLaw:
+            coeffs = bs.KnownCoefficients.from_plant(**{k: getattr(self, k) for k in _PLANT})
+            gains = self.parameters_as(bs.BacksteppingGains, "_cache_gains")
+            return BacksteppingLaw(coeffs, gains, self.variant, self.paper_reading, self.u_max)
+        return self.cached("_cache_law", make)
+
+    def parameter_problems(self) -> list[str]:
+        problems = [f"{k} = {getattr(self, k)!r} must be finite and > 0" for k in _PLANT
+                    if not (getattr(self, k) > 0 and getattr(self, k) < float("inf"))]
+        if problems:
+            return problems
+        if self.variant not in (0, 1):
+            problems.append(f"variant = {self.variant!r} must be 0 (corrected) or 1 (paper)")
+        if self.paper_reading not in (0, 1):
+            problems.append(f"paper_reading = {self.paper_reading!r} must be 0 or 1")
+        if not self.u_max > 0:
+            problems.append(f"u_max = {self.u_max!r} must be > 0")
+        try:
+            bs.validate_gains(self.law().gains)
+        except ValueError as exc:
+            problems.append(str(exc))
+        if self.variant == 0 and not 0.0 <= self.theta1_0 <= self.theta1_max:
+            problems.append(f"theta1_0 = {self.theta1_0!r} must lie in [0, theta1_max = {self.theta1_max!r}]")
+        if self.variant == 0 and not self.theta2_0 >= 0.0:
+            problems.append(f"theta2_0 = {self.theta2_0!r} must be >= 0")
+        return problems
+
+    def _x(self) -> tuple[float, float, float]:
+        return self.omega2, self.x2, self.x3
+
+    def _ref(self) -> Reference:
+        return Reference(self.y_d, self.dy_d, self.d2y_d, self.d3y_d)
+
+    def _evaluate(self) -> bs.ControlOutput:
+        # One evaluation serves all outputs read for the same inputs and estimates.
+        key = (self._x(), self._ref(), self.theta)
+        hit = self.__dict__.get("_cache_eval")
+        if hit is None or hit[0] != key:
+            hit = self.__dict__["_cache_eval"] = (key, self.law().evaluate(self._x(), self.theta, self._ref()))
+        return hit[1]
+
+    def _lyapunov(self) -> float:
+        law = self.law()
+        out = self._evaluate()
+        xi1 = self.theta1_true - self.theta[0]
+        xi2 = self.theta2_true - self.theta[1]
+        return float(bs.lyapunov(out.z1, out.z2, out.z3, xi1, xi2, law.coeffs, law.gains))
+
+    def initialize(self) -> None:
+        self.clear_caches()
+        self.theta = (float(self.theta1_0), float(self.theta2_0))
+
+    def step(self, t: float, h: float) -> None:
+        if self.enable:
+            self.theta = self.law().advance(self._x(), self.theta, self._ref(), h)
+        elif self.track:
+            self.theta = self.law().tracked_estimates(self._x(), self.theta, self._ref(), self.u_applied)

@@ -1,0 +1,626 @@
+"""Adaptive backstepping speed control of a two-mass drive with backlash and friction.
+
+Plant: the smooth model (10) of Huỳnh/Trần/Nguyễn, "Adaptive Backstepping Control of
+Electrical Transmission Drives with Elastic, Unknown Backlash and Coulomb Friction
+Nonlinearity"::
+
+    x1' = a1 [x2 - θ1 tanh(a x2)] - θ2 tanh(b x1)
+    x2' = x3
+    x3' = a2 [x2 - θ1 tanh(a x2)] + θ2 tanh(b x1) - a3 (x1 + x3) + a4 u
+
+with x1 = ω2 [rad/s] (load speed), x2 = q1 - q2 [rad] (shaft twist),
+x3 = ω1 - ω2 [rad/s], u = u_a [V]; θ1 = δ [rad] (half backlash width) and
+θ2 = α/J2 [1/s²] (Coulomb friction over load inertia) are unknown.
+
+Two laws are provided:
+
+* :func:`corrected_law` -- a chain-rule-correct adaptive backstepping design with
+  tuning functions (Krstić, Kanellakopoulos, Kokotović) that gives
+  V' = -c1 z1² - c2 z2² - c3 z3² exactly on model (10) for the paper's Lyapunov
+  function (see :func:`lyapunov`), as long as the parameter projection is inactive.
+* :func:`paper_law` -- the printed control law (38) and adaptation law (41), kept
+  for comparison; it does *not* satisfy the Lyapunov identity (see README.md).
+
+Everything here is written with ``np.tanh`` and plain arithmetic (the only
+comparisons, in the projection, look at real parts) so that the laws accept
+complex arguments; the tests use this for complex-step differentiation along the
+dynamics.
+
+Only numpy, math, dataclasses, typing and :mod:`fmu_common.rig` are imported: this module is
+bundled into an FMU.
+"""
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from fmu_common import rig
+
+
+@dataclass(frozen=True)
+class KnownCoefficients:
+    """Known (measured) coefficients of model (10).
+
+    Attributes
+    ----------
+    a1 : float
+        C / J2 [1/s²].
+    a2 : float
+        -(C/J1 + C/J2) [1/s²].
+    a3 : float
+        ke km / (J1 R) [1/s].
+    a4 : float
+        km ka / (J1 R) [rad/(V s²)].
+    """
+
+    a1: float
+    a2: float
+    a3: float
+    a4: float
+
+    @classmethod
+    def from_plant(
+        cls,
+        J1: float,
+        J2: float,
+        C: float,
+        km: float,
+        ke: float,
+        R: float,
+        ka: float,
+    ) -> "KnownCoefficients":
+        """Build the coefficients from physical plant data.
+
+        Parameters
+        ----------
+        J1, J2 : float
+            Motor and load inertia [kg m²].
+        C : float
+            Shaft stiffness [N m/rad].
+        km : float
+            Motor torque constant [N m/A].
+        ke : float
+            Back-EMF constant [V s/rad].
+        R : float
+            Armature resistance [Ω].
+        ka : float
+            Power amplifier gain [V/V].
+
+        Returns
+        -------
+        KnownCoefficients
+
+        Raises
+        ------
+        ValueError
+            If any argument is not strictly positive.
+        """
+        values = {"J1": J1, "J2": J2, "C": C, "km": km, "ke": ke, "R": R, "ka": ka}
+        bad = [name for name, v in values.items() if not v > 0.0]
+        if bad:
+            raise ValueError(f"plant parameters must be > 0: {', '.join(bad)}")
+        return cls(
+            a1=C / J2,
+            a2=-(C / J1 + C / J2),
+            a3=ke * km / (J1 * R),
+            a4=km * ka / (J1 * R),
+        )
+
+
+@dataclass(frozen=True)
+class BacksteppingGains:
+    """Design gains of the backstepping controller.
+
+    The paper's Lyapunov function is not dimensionally homogeneous (z1²/a1 and
+    z2² are in rad², z3² in rad²/s²), so the units below are those of the SI
+    formulas as printed.
+
+    Attributes
+    ----------
+    c1 : float
+        Step-1 gain [s]; in step 1 alone z1 decays at rate a1·c1 [1/s]
+        (70 1/s on the default rig).
+    c2 : float
+        Step-2 gain [1/s].
+    c3 : float
+        Step-3 gain [1/s].
+    gamma : float
+        Adaptation gain for θ̂1 (backlash half-width) [-].
+    beta : float
+        Adaptation gain for θ̂2 (friction/J2) [1/(rad s⁴)].
+    a : float
+        Slope of the backlash smoothing tanh(a x2) [1/rad].
+    b : float
+        Slope of the friction smoothing tanh(b x1) [s/rad].
+    theta1_max : float
+        Upper projection bound of θ̂1 [rad]; a·theta1_max < 1 is required so that
+        1 - a θ̂1 sech²(a x2) (the x3 coefficient of z2') stays positive.
+    """
+
+    # Tuned on the default rig (see README.md, "Gains"); the paper-like
+    # starting set c1=0.01, c2=40, c3=80, gamma=0.001, beta=1000 leaves a slow
+    # parameter mode (~0.05 1/s) and a 12 % overshoot.
+    c1: float = 0.05
+    c2: float = 40.0
+    c3: float = 160.0
+    gamma: float = 0.001
+    beta: float = 1000.0
+    a: float = rig.SMOOTH_A
+    b: float = rig.SMOOTH_B
+    theta1_max: float = 0.03
+
+
+class ControlOutput(NamedTuple):
+    """Result of one evaluation of a control law.
+
+    Attributes
+    ----------
+    u : float
+        Unsaturated command voltage u_a [V]; the caller saturates it.
+    z1 : float
+        Speed error x1 - yd [rad/s].
+    z2 : float
+        Twist error x2 - α1 [rad].
+    z3 : float
+        Twist-rate error x3 - α2 [rad/s].
+    dtheta1 : float
+        Adaptation law dθ̂1/dt before projection [rad/s].
+    dtheta2 : float
+        Adaptation law dθ̂2/dt before projection [1/s³].
+    """
+
+    u: float
+    z1: float
+    z2: float
+    z3: float
+    dtheta1: float
+    dtheta2: float
+
+
+def validate_gains(gains: BacksteppingGains) -> None:
+    """Check that the gains define a well-posed design.
+
+    Parameters
+    ----------
+    gains : BacksteppingGains
+
+    Raises
+    ------
+    ValueError
+        If any gain is not strictly positive (and finite) or if
+        a·theta1_max >= 1, in which case 1 - a θ̂1 sech²(a x2) can vanish and
+        the virtual control α2 (which divides by it) is undefined.
+    """
+    names = ("c1", "c2", "c3", "gamma", "beta", "a", "b", "theta1_max")
+    bad = [n for n in names if not (math.isfinite(getattr(gains, n)) and getattr(gains, n) > 0.0)]
+    if bad:
+        raise ValueError(f"gains must be finite and > 0: {', '.join(bad)}")
+    if gains.a * gains.theta1_max >= 1.0:
+        raise ValueError(
+            f"a*theta1_max = {gains.a * gains.theta1_max:g} must be < 1 "
+            "(otherwise 1 - a*theta1_hat*sech^2(a*x2) can reach 0)"
+        )
+
+
+def corrected_law(
+    x1: float,
+    x2: float,
+    x3: float,
+    theta1_hat: float,
+    theta2_hat: float,
+    yd: float,
+    dyd: float,
+    d2yd: float,
+    d3yd: float,
+    coeffs: KnownCoefficients,
+    gains: BacksteppingGains,
+    *,
+    projection: bool = True,
+) -> ControlOutput:
+    """Chain-rule-correct adaptive backstepping law (tuning functions) for model (10).
+
+    Design (ta = tanh(a x2), sa = 1 - ta², tb = tanh(b x1), sb = 1 - tb²)::
+
+        z1 = x1 - yd
+        α1 = -c1 z1 + θ̂1 ta + θ̂2 tb/a1 + ẏd/a1,            z2 = x2 - α1
+        D  = 1 - ∂α1/∂x2 = 1 - a θ̂1 sa                      (> 0 by projection)
+        F1 = a1 (x2 - θ̂1 ta) - θ̂2 tb                        (x1' with θ = θ̂)
+        τ1 = (-z1 ta, -z1 tb/a1)
+        w2 = ∂α1/∂x1 · (a1 ta, tb),                          τ2 = τ1 + z2 w2
+        α2 = [-c2 z2 - z1 + ∂α1/∂x1 F1 + ∂α1/∂θ̂ Γ τ2
+              + ∂α1/∂yd ẏd + ∂α1/∂ẏd ÿd] / D,               z3 = x3 - α2
+        w3 = (ta (a1 ∂α2/∂x1 - a2), tb (1 + ∂α2/∂x1)),      τ3 = τ2 + z3 w3
+        θ̂' = Γ τ3,   Γ = diag(γ, β)
+        a4 u = -c3 z3 - D z2 - [a2 (x2 - θ̂1 ta) + θ̂2 tb - a3 (x1 + x3)]
+               + ∂α2/∂x1 F1 + ∂α2/∂x2 x3 + ∂α2/∂θ̂ Γ τ3
+               + ∂α2/∂yd ẏd + ∂α2/∂ẏd ÿd + ∂α2/∂ÿd y⃛d
+               + z2 ∂α1/∂θ̂ Γ w3
+
+    With V = z1²/(2 a1) + z2²/2 + z3²/2 + ξ1²/(2γ) + ξ2²/(2β), ξ = θ - θ̂, this
+    gives V' = -c1 z1² - c2 z2² - c3 z3² exactly on model (10) (no projection,
+    no saturation). The partial derivatives of α2 are evaluated analytically
+    by the chain rule through the intermediate quantities (see ``_dalpha2``).
+
+    Parameters
+    ----------
+    x1 : float
+        Load speed ω2 [rad/s].
+    x2 : float
+        Shaft twist q1 - q2 [rad].
+    x3 : float
+        Speed difference ω1 - ω2 [rad/s].
+    theta1_hat : float
+        Estimate of θ1 = δ [rad]; must satisfy 1 - a θ̂1 > 0 (keep it in
+        [0, theta1_max] with :func:`project_theta1`).
+    theta2_hat : float
+        Estimate of θ2 = α/J2 [1/s²].
+    yd, dyd, d2yd, d3yd : float
+        Reference load speed [rad/s] and its first three time derivatives
+        [rad/s², rad/s³, rad/s⁴].
+    coeffs : KnownCoefficients
+    gains : BacksteppingGains
+    projection : bool, optional
+        If True (default), the term ∂α2/∂θ̂ θ̂' in u uses the *applied* rate
+        Proj(Γτ3) (:func:`project_theta1`, :func:`project_theta2`) instead of
+        Γτ3. This keeps the z3-channel cancellation exact while a bound is
+        active (τ3 does not depend on u, so the projected rate is known before
+        u); the only uncancelled term left is -z2 ∂α1/∂θ̂ (Proj(Γτ3) - Γτ3).
+        Identical to False while no bound is active. Without it, θ̂1 stuck at
+        0 with an outward update can stall the loop with z ≠ 0 (seen in
+        simulation of the 10 rad/s step from θ̂ = 0).
+
+    Returns
+    -------
+    ControlOutput
+        Raw (unsaturated) u [V], errors z1..z3 and the unprojected adaptation
+        rates Γτ3.
+    """
+    a1, a2, a3, a4 = coeffs.a1, coeffs.a2, coeffs.a3, coeffs.a4
+    c1, c2, c3 = gains.c1, gains.c2, gains.c3
+    gam, bet = gains.gamma, gains.beta
+    a, b = gains.a, gains.b
+    th1, th2 = theta1_hat, theta2_hat
+
+    ta = np.tanh(a * x2)
+    sa = 1.0 - ta * ta  # sech²(a x2)
+    tb = np.tanh(b * x1)
+    sb = 1.0 - tb * tb  # sech²(b x1)
+
+    # Step 1: α1 cancels the θ̂-part of z1' and adds the ẏd feed-forward.
+    z1 = x1 - yd
+    alpha1 = -c1 * z1 + th1 * ta + th2 * tb / a1 + dyd / a1
+    z2 = x2 - alpha1
+    al1_x1 = -c1 + b * th2 * sb / a1
+    al1_x1x1 = -2.0 * b * b * th2 * tb * sb / a1
+    al1_t1 = ta
+    al1_t2 = tb / a1
+    # α1 depends on x2 through θ̂1 tanh(a x2): x3 enters z2' with factor D.
+    d = 1.0 - a * th1 * sa
+    f1 = a1 * (x2 - th1 * ta) - th2 * tb
+
+    # Tuning functions: τ2 = τ1 + z2 w2 = (ta (a1 g - z1), tb (g - z1/a1)).
+    g = z2 * al1_x1
+    tau21 = ta * (a1 * g - z1)
+    tau22 = tb * (g - z1 / a1)
+
+    # Step 2.
+    n2 = (
+        -c2 * z2
+        - z1
+        + al1_x1 * f1
+        + al1_t1 * gam * tau21
+        + al1_t2 * bet * tau22
+        + c1 * dyd
+        + d2yd / a1
+    )
+    alpha2 = n2 / d
+    z3 = x3 - alpha2
+
+    def _dalpha2(dta, dtb, dz1, dz2, dal1x1, df1, dd, explicit):
+        # Chain rule: partial of α2 = n2/D given the partials of its ingredients
+        # (ta, tb, z1, z2, ∂α1/∂x1, F1, D) and the explicit partial of n2.
+        dg = dz2 * al1_x1 + z2 * dal1x1
+        dtau21 = dta * (a1 * g - z1) + ta * (a1 * dg - dz1)
+        dtau22 = dtb * (g - z1 / a1) + tb * (dg - dz1 / a1)
+        dp = gam * (dta * tau21 + ta * dtau21) + (bet / a1) * (dtb * tau22 + tb * dtau22)
+        dn2 = -c2 * dz2 - dz1 + dal1x1 * f1 + al1_x1 * df1 + dp + explicit
+        return (dn2 - alpha2 * dd) / d
+
+    al2_x1 = _dalpha2(0.0, b * sb, 1.0, -al1_x1, al1_x1x1, -b * th2 * sb, 0.0, 0.0)
+    al2_x2 = _dalpha2(a * sa, 0.0, 0.0, d, 0.0, a1 * d, 2.0 * a * a * th1 * ta * sa, 0.0)
+    al2_t1 = _dalpha2(0.0, 0.0, 0.0, -ta, 0.0, -a1 * ta, -a * sa, 0.0)
+    al2_t2 = _dalpha2(0.0, 0.0, 0.0, -tb / a1, b * sb / a1, -tb, 0.0, 0.0)
+    al2_yd = _dalpha2(0.0, 0.0, -1.0, -c1, 0.0, 0.0, 0.0, 0.0)
+    al2_dyd = _dalpha2(0.0, 0.0, 0.0, -1.0 / a1, 0.0, 0.0, 0.0, c1)
+    al2_d2yd = 1.0 / (a1 * d)
+
+    # Step 3: θ re-enters through ∂α2/∂x1·x1', hence the α2_x1 terms in w3.
+    w31 = ta * (a1 * al2_x1 - a2)
+    w32 = tb * (1.0 + al2_x1)
+    dtheta1 = gam * (tau21 + z3 * w31)
+    dtheta2 = bet * (tau22 + z3 * w32)
+
+    if projection:
+        # The plant of θ̂ integrates the projected rate, so cancel that one.
+        r1 = project_theta1(th1, dtheta1, gains.theta1_max)
+        r2 = project_theta2(th2, dtheta2)
+    else:
+        r1, r2 = dtheta1, dtheta2
+
+    f3 = a2 * (x2 - th1 * ta) + th2 * tb - a3 * (x1 + x3)
+    alpha2_dot = (
+        al2_x1 * f1
+        + al2_x2 * x3
+        + al2_t1 * r1
+        + al2_t2 * r2
+        + al2_yd * dyd
+        + al2_dyd * d2yd
+        + al2_d2yd * d3yd
+    )
+    # Last term: KKK cross term cancelling -z2 ∂α1/∂θ̂ Γ (τ3 - τ2) left from step 2.
+    v = -c3 * z3 - d * z2 - f3 + alpha2_dot + z2 * (al1_t1 * gam * w31 + al1_t2 * bet * w32)
+    return ControlOutput(v / a4, z1, z2, z3, dtheta1, dtheta2)
+
+
+def paper_law(
+    x1: float,
+    x2: float,
+    x3: float,
+    theta1_hat: float,
+    theta2_hat: float,
+    yd: float,
+    coeffs: KnownCoefficients,
+    gains: BacksteppingGains,
+    reading: int = 0,
+) -> ControlOutput:
+    """Control law (38) and adaptation law (41) exactly as printed in the paper.
+
+    For comparison only: this law does not make V' negative definite (its
+    derivation replaces the total derivatives α̇1, α̇2 by the plain sum of
+    partial derivatives, see README.md). Assumes a constant reference
+    (ẏd = 0), as the paper does.
+
+    Interpretation choices (printing ambiguities):
+
+    * z1 = x1 - yd (11); α1 from (14); z2 = x2 - α1 ((28) writes x2 - ẏd - α1,
+      with ẏd = 0).
+    * α2 is taken from (30) literally. Note that (29)/(30) are not equal to (24)
+      with z2 = x2 - α1: expanding -c2 z2 gives -c2 x2 - c1 c2 z1 + c2 θ̂1 ta + ...,
+      while (29) prints +c1 c2 z1 - c2 θ̂1 ta - c2 θ̂2 tb/a1 (i.e. -c2 (x2 + α1)).
+      z3 = x3 - α2.
+    * The isolated "-" rows inside (38) are line-break duplicates of the leading
+      minus of the next row (single minus, consistent with distributing (37)).
+    * ``reading=0``: the last-but-one row of (38) literally,
+      -2 a² θ̂1 tanh²(a x2) [1 - tanh²(a x2)].
+      ``reading=1``: the (37)/(33) form -2 a² θ̂1 tanh(a x2) [1 - tanh²(a x2)].
+
+    Parameters
+    ----------
+    x1, x2, x3 : float
+        States [rad/s, rad, rad/s].
+    theta1_hat, theta2_hat : float
+        Estimates of θ1 [rad] and θ2 [1/s²].
+    yd : float
+        Constant speed reference [rad/s].
+    coeffs : KnownCoefficients
+    gains : BacksteppingGains
+        Only c1, c2, c3, gamma, beta, a, b are used.
+    reading : int, optional
+        0 (default) for (38) as printed, 1 for the (37) reading.
+
+    Returns
+    -------
+    ControlOutput
+        Raw u [V] of (38), z1..z3 as above, and the rates of (41).
+
+    Raises
+    ------
+    ValueError
+        If ``reading`` is not 0 or 1.
+    """
+    if reading not in (0, 1):
+        raise ValueError("reading must be 0 (eq. 38 literal) or 1 (eq. 37 reading)")
+    a1, a2, a3, a4 = coeffs.a1, coeffs.a2, coeffs.a3, coeffs.a4
+    c1, c2, c3 = gains.c1, gains.c2, gains.c3
+    gam, bet = gains.gamma, gains.beta
+    a, b = gains.a, gains.b
+    th1, th2 = theta1_hat, theta2_hat
+
+    ta = np.tanh(a * x2)
+    sa = 1.0 - ta * ta
+    tb = np.tanh(b * x1)
+    sb = 1.0 - tb * tb
+
+    z1 = x1 - yd  # (11)
+    alpha1 = -c1 * z1 + th1 * ta + th2 * tb / a1  # (14)
+    z2 = x2 - alpha1
+    brace = z1 + c1 - b / a1 * th2 * sb - ta - tb / a1 - a * th1 * sa
+    alpha2 = -c2 * x2 + c1 * c2 * z1 - c2 * th1 * ta - c2 / a1 * th2 * tb - brace  # (30)
+    z3 = x3 - alpha2
+
+    t_last = ta * ta if reading == 0 else ta
+    u = (
+        -c3 * z3
+        - z2
+        - a2 * x2
+        + a2 * th1 * ta
+        - th2 * tb
+        + a3 * (x1 + x3)
+        + c1 * c2
+        - b * c2 / a1 * th2 * sb
+        - 1.0
+        - 2.0 * b * b / a1 * th2 * tb * sb
+        + 2.0 * b / a1 * sb
+        - c2
+        - c2 * a * th1 * sa
+        + 2.0 * a * sa
+        - 2.0 * a * a * th1 * t_last * sa
+        - c2 * ta
+        - c2 / a1 * tb
+    ) / a4  # (38)
+    dtheta1 = -gam * z3 * a2 * ta - gam * z1 * ta  # (41)
+    dtheta2 = z3 * bet * tb - z1 * bet / a1 * tb  # (41)
+    return ControlOutput(u, z1, z2, z3, dtheta1, dtheta2)
+
+
+def lyapunov(
+    z1: float,
+    z2: float,
+    z3: float,
+    xi1: float,
+    xi2: float,
+    coeffs: KnownCoefficients,
+    gains: BacksteppingGains,
+) -> float:
+    """Paper's Lyapunov function V3 = z1²/(2 a1) + z2²/2 + z3²/2 + ξ1²/(2γ) + ξ2²/(2β).
+
+    Parameters
+    ----------
+    z1, z2, z3 : float
+        Backstepping errors [rad/s, rad, rad/s].
+    xi1, xi2 : float
+        Parameter errors ξi = θi - θ̂i [rad, 1/s²]; needs the true θ, so this is
+        for analysis and tests, not for the controller.
+    coeffs : KnownCoefficients
+    gains : BacksteppingGains
+
+    Returns
+    -------
+    float
+        V (mixed units, see :class:`BacksteppingGains`).
+    """
+    return (
+        z1 * z1 / (2.0 * coeffs.a1)
+        + 0.5 * z2 * z2
+        + 0.5 * z3 * z3
+        + xi1 * xi1 / (2.0 * gains.gamma)
+        + xi2 * xi2 / (2.0 * gains.beta)
+    )
+
+
+def project_rate(theta_hat: float, dtheta: float, lower: float, upper: float) -> float:
+    """Projection operator for a scalar estimate constrained to [lower, upper].
+
+    The update is zeroed when the estimate is at (or beyond) a bound and the
+    update points outward; otherwise it is passed unchanged. If the true
+    parameter lies in [lower, upper] this never increases ξᵀΓ⁻¹ξ, so it keeps
+    the estimate bounded; note that while it is active the tuning-function
+    cancellations in :func:`corrected_law` (which use the unprojected Γτ3)
+    are not exact.
+
+    Parameters
+    ----------
+    theta_hat : float
+        Current estimate.
+    dtheta : float
+        Unprojected update rate.
+    lower, upper : float
+        Bounds (``math.inf`` allowed).
+
+    Returns
+    -------
+    float
+        Projected update rate.
+    """
+    # .real: lets complex-step evaluation pass through while no bound is active.
+    if theta_hat.real <= lower and dtheta.real < 0.0:
+        return 0.0
+    if theta_hat.real >= upper and dtheta.real > 0.0:
+        return 0.0
+    return dtheta
+
+
+def project_theta1(theta1_hat: float, dtheta1: float, theta1_max: float) -> float:
+    """Project the θ̂1 update onto [0, theta1_max].
+
+    Keeping a·θ̂1 <= a·theta1_max < 1 keeps D = 1 - a θ̂1 sech²(a x2) >= 1 - a·theta1_max
+    > 0, so α2 (which divides by D) stays defined.
+
+    Parameters
+    ----------
+    theta1_hat : float
+        Current estimate of δ [rad].
+    dtheta1 : float
+        Unprojected rate [rad/s].
+    theta1_max : float
+        Upper bound [rad].
+
+    Returns
+    -------
+    float
+        Projected rate [rad/s].
+    """
+    return project_rate(theta1_hat, dtheta1, 0.0, theta1_max)
+
+
+def project_theta2(theta2_hat: float, dtheta2: float) -> float:
+    """Project the θ̂2 update onto [0, ∞) (Coulomb friction is dissipative).
+
+    Parameters
+    ----------
+    theta2_hat : float
+        Current estimate of α/J2 [1/s²].
+    dtheta2 : float
+        Unprojected rate [1/s³].
+
+    Returns
+    -------
+    float
+        Projected rate [1/s³].
+    """
+    return project_rate(theta2_hat, dtheta2, 0.0, math.inf)
+
+
+def clamp(value: float, lower: float, upper: float) -> float:
+    """Clamp ``value`` into [lower, upper].
+
+    Used after a discrete integration step of an estimate: forward Euler can step
+    slightly past a bound even with a projected rate.
+
+    Parameters
+    ----------
+    value, lower, upper : float
+
+    Returns
+    -------
+    float
+    """
+    return min(max(value, lower), upper)
+
+
+def adaptation_rates(
+    out: ControlOutput,
+    theta1_hat: float,
+    theta2_hat: float,
+    gains: BacksteppingGains,
+    u_max: float,
+) -> tuple[float, float]:
+    """Applied estimate rates: frozen while saturated, then projected.
+
+    While |u| > u_max the plant does not receive the designed u, so the
+    Lyapunov identity behind Γτ3 is void and adapting would integrate errors
+    caused by the actuator limit (parameter wind-up); adaptation is frozen.
+
+    Parameters
+    ----------
+    out : ControlOutput
+        Output of :func:`corrected_law` (or :func:`paper_law`).
+    theta1_hat, theta2_hat : float
+        Current estimates [rad, 1/s²].
+    gains : BacksteppingGains
+    u_max : float
+        Command limit [V].
+
+    Returns
+    -------
+    tuple of float
+        (dθ̂1/dt [rad/s], dθ̂2/dt [1/s³]).
+    """
+    if abs(out.u) > u_max:
+        return 0.0, 0.0
+    return (
+        project_theta1(theta1_hat, float(out.dtheta1), gains.theta1_max),
+        project_theta2(theta2_hat, float(out.dtheta2)),
+    )

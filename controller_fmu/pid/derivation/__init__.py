@@ -1,0 +1,1 @@
+"""Design-time derivations (not bundled into FMUs)."""

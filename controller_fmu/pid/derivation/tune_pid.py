@@ -1,0 +1,493 @@
+"""Loop-shaping design of the default PI speed controller.
+
+Run ``python -m controller_fmu.pid.derivation.tune_pid`` from the repository root
+to print the design and margins tables.  This is a design-time script, not
+part of an FMU, so it may use numpy freely; python-control is used only for an
+optional cross-check when it is installed.
+
+Model
+-----
+Paper eq. (1) linearised with the backlash closed (teeth in contact, so the
+dead zone is a shifted linear spring ``Ts = C*(x2 - delta)``; the shift is a
+constant that drops out of the small-signal model) and Coulomb friction and
+load torque neglected::
+
+    J1*dω1/dt = b*u_a - d*ω1 - Ts,   b = km*ka/R  [N·m/V],  d = km*ke/R [N·m·s/rad]
+    J2*dω2/dt = Ts
+    dTs/dt    = C*(ω1 - ω2)
+
+which gives::
+
+    ω1/u_a = b*(J2*s² + C) / D(s)
+    ω2/u_a = b*C / D(s)
+    D(s)   = J1*J2*s³ + d*J2*s² + C*(J1 + J2)*s + d*C
+
+DC gain ka/ke [rad/s/V], anti-resonance sqrt(C/J2), resonance close to
+sqrt(C*(J1 + J2)/(J1*J2)), and a real mechanical pole near 1/Tm with
+Tm = (J1 + J2)/d.
+
+Design method
+-------------
+1. Rigid-body approximation ω1/u_a ≈ (ka/ke)/(Tm*s + 1).
+2. Place the PI zero on the mechanical pole: Ki/Kp = 1/Tm, so the loop is
+   approximately an integrator L ≈ Kp*b/((J1 + J2)*s).
+3. Put that rigid-body crossover at ``wc_ratio`` times the anti-resonance
+   (default 0.6), i.e. below the frequency band where the shaft compliance
+   and the backlash matter: Kp = wc_ratio*sqrt(C/J2)*(J1 + J2)/b.
+4. Verify on the full flexible model (numpy frequency sweep, closed-loop
+   poles) and report what the same PI does on ω2 and with the gap open.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from plant_fmu.physics import DriveParameters
+
+_RIG = DriveParameters()
+
+
+@dataclass(frozen=True)
+class RigParams:
+    """Default rig parameters (paper eq. 1).
+
+    Attributes
+    ----------
+    J1, J2 : float
+        Motor and load inertia [kg·m²].
+    C : float
+        Shaft stiffness [N·m/rad].
+    delta : float
+        Backlash half gap [rad] (not used by the linear model).
+    alpha : float
+        Coulomb friction level [N·m] (neglected in the linear model).
+    km : float
+        Torque constant [N·m/A].
+    ke : float
+        Back-EMF constant [V·s/rad].
+    R : float
+        Armature resistance [Ω].
+    ka : float
+        Amplifier gain [V/V].
+    """
+
+    # the project's rig, from the plant's one table of defaults
+    J1: float = _RIG.J1
+    J2: float = _RIG.J2
+    C: float = _RIG.C
+    delta: float = _RIG.delta
+    alpha: float = _RIG.alpha
+    km: float = _RIG.km
+    ke: float = _RIG.ke
+    R: float = _RIG.R
+    ka: float = _RIG.ka
+
+    @property
+    def b(self) -> float:
+        """Input gain km*ka/R [N·m/V]."""
+        return self.km * self.ka / self.R
+
+    @property
+    def d(self) -> float:
+        """Electrical damping km*ke/R [N·m·s/rad]."""
+        return self.km * self.ke / self.R
+
+    @property
+    def Tm(self) -> float:
+        """Rigid-body mechanical time constant (J1 + J2)/d [s]."""
+        return (self.J1 + self.J2) / self.d
+
+    @property
+    def w_antires(self) -> float:
+        """Anti-resonance sqrt(C/J2) of ω1/u_a [rad/s]."""
+        return math.sqrt(self.C / self.J2)
+
+    @property
+    def w_res_undamped(self) -> float:
+        """Undamped resonance sqrt(C*(J1 + J2)/(J1*J2)) [rad/s]."""
+        return math.sqrt(self.C * (self.J1 + self.J2) / (self.J1 * self.J2))
+
+
+DEFAULT_RIG = RigParams()
+
+
+def plant_transfer_functions(
+    params: RigParams = DEFAULT_RIG, contact: bool = True
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Return the linear plant transfer functions u_a -> ω1 and u_a -> ω2.
+
+    Parameters
+    ----------
+    params : RigParams
+        Rig parameters.
+    contact : bool
+        True: backlash closed (two-mass model).  False: inside the gap, the
+        motor runs alone (Ts = 0) and the load is not driven.
+
+    Returns
+    -------
+    dict
+        ``{"omega1": (num, den), "omega2": (num, den)}`` with polynomial
+        coefficients in descending powers of s; units rad/s per V.
+    """
+    p = params
+    if not contact:
+        den = np.array([p.J1, p.d])
+        return {"omega1": (np.array([p.b]), den), "omega2": (np.array([0.0]), den)}
+    den = np.array([p.J1 * p.J2, p.d * p.J2, p.C * (p.J1 + p.J2), p.d * p.C])
+    return {
+        "omega1": (p.b * np.array([p.J2, 0.0, p.C]), den),
+        "omega2": (np.array([p.b * p.C]), den),
+    }
+
+
+def design_pi(
+    params: RigParams = DEFAULT_RIG, wc_ratio: float = 0.6
+) -> tuple[float, float]:
+    """Return (Kp [V·s/rad], Ki [V/rad]) from the pole-cancellation rule.
+
+    Parameters
+    ----------
+    params : RigParams
+        Rig parameters.
+    wc_ratio : float
+        Rigid-body crossover as a fraction of the anti-resonance sqrt(C/J2).
+
+    Returns
+    -------
+    tuple of float
+        Unrounded (Kp, Ki).
+    """
+    p = params
+    kp = wc_ratio * p.w_antires * (p.J1 + p.J2) / p.b
+    return kp, kp / p.Tm
+
+
+def _pade(delay: float, order: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    # Diagonal Padé approximant of exp(-s*delay), only for the stability flag.
+    c = [
+        math.factorial(2 * order - k)
+        * math.factorial(order)
+        / (math.factorial(2 * order) * math.factorial(k) * math.factorial(order - k))
+        for k in range(order + 1)
+    ]
+    num = np.array([c[k] * (-delay) ** k for k in range(order, -1, -1)])
+    den = np.array([c[k] * delay**k for k in range(order, -1, -1)])
+    return num, den
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Loop margins of a PID design.
+
+    Attributes
+    ----------
+    pm_deg : float
+        Phase margin [deg]: the gain-crossover value with the smallest
+        magnitude (crossovers near the resonance of a collocated loop have
+        a phase near ±90 deg and give |PM| > 90 deg).
+    wc : float
+        Gain crossover belonging to ``pm_deg`` [rad/s].
+    gm : float
+        Gain margin [-], ``inf`` if the Nyquist curve never crosses the
+        negative real axis (away from |L| = 0).
+    gm_db : float
+        Gain margin [dB].
+    wpc : float
+        Phase crossover belonging to ``gm`` [rad/s], ``nan`` if none.
+    ms : float
+        Peak of the sensitivity |1/(1 + L)| [-] (1/ms = modulus margin).
+    bandwidth : float
+        -3 dB bandwidth of the closed loop r -> y [rad/s], ``nan`` if the
+        loop is unstable.
+    stable : bool
+        All closed-loop poles in the open left half plane.
+    crossovers : tuple
+        All ``(w [rad/s], pm [deg])`` gain crossovers.
+    phase_crossovers : tuple
+        All ``(w [rad/s], gm [-])`` phase crossovers.
+    """
+
+    pm_deg: float
+    wc: float
+    gm: float
+    gm_db: float
+    wpc: float
+    ms: float
+    bandwidth: float
+    stable: bool
+    crossovers: tuple = field(default=())
+    phase_crossovers: tuple = field(default=())
+
+
+def _bisect(f, a: float, b: float, iters: int = 80) -> float:
+    fa = f(a)
+    for _ in range(iters):
+        m = 0.5 * (a + b)
+        fm = f(m)
+        if (fm > 0.0) == (fa > 0.0):
+            a, fa = m, fm
+        else:
+            b = m
+    return 0.5 * (a + b)
+
+
+def margins(
+    Kp: float,
+    Ki: float,
+    Kd: float = 0.0,
+    Tf: float = 0.01,
+    output: str = "omega1",
+    params: RigParams = DEFAULT_RIG,
+    contact: bool = True,
+    delay: float = 0.0,
+    w_range: tuple[float, float] = (1e-3, 1e5),
+    n_points: int = 200_001,
+) -> Margins:
+    """Compute loop margins of the PID on the linearised plant.
+
+    The loop is broken at the plant input: L = C(s)*P(s) with
+    C(s) = Kp + Ki/s + Kd*s/(Tf*s + 1); the closed loop r -> y uses
+    derivative on measurement (reference path Kp + Ki/s).
+
+    Parameters
+    ----------
+    Kp, Ki, Kd : float
+        Gains [V·s/rad], [V/rad], [V·s²/rad].
+    Tf : float
+        Derivative filter time constant [s] (ignored when Kd == 0).
+    output : str
+        Fed-back speed, ``"omega1"`` (motor) or ``"omega2"`` (load).
+    params : RigParams
+        Rig parameters.
+    contact : bool
+        Backlash closed (True) or motor inside the gap (False).
+    delay : float
+        Extra loop delay [s], e.g. h/2 for a ZOH with step h.
+    w_range : tuple of float
+        Frequency sweep limits [rad/s].
+    n_points : int
+        Number of log-spaced sweep points (crossings are then refined by
+        bisection).
+
+    Returns
+    -------
+    Margins
+        The margins.
+    """
+    num_p, den_p = plant_transfer_functions(params, contact)[output]
+    if Kd > 0.0:
+        num_c = np.array([Kp * Tf + Kd, Kp + Ki * Tf, Ki])
+        den_c = np.array([Tf, 1.0, 0.0])
+        num_r = np.polymul([Kp, Ki], [Tf, 1.0])
+    else:
+        num_c = np.array([Kp, Ki])
+        den_c = np.array([1.0, 0.0])
+        num_r = num_c
+    num_l = np.polymul(num_c, num_p)
+    den_l = np.polymul(den_c, den_p)
+
+    def loop(w):
+        s = 1j * np.asarray(w)
+        return np.polyval(num_l, s) / np.polyval(den_l, s) * np.exp(-s * delay)
+
+    w = np.logspace(math.log10(w_range[0]), math.log10(w_range[1]), n_points)
+    lw = loop(w)
+
+    def log_mag(lg):
+        return math.log(abs(complex(loop(math.exp(lg)))))
+
+    crossovers = []
+    with np.errstate(divide="ignore"):  # |L| = 0 exactly at the anti-resonance
+        f = np.log(np.abs(lw))
+    for i in np.nonzero(np.sign(f[:-1]) != np.sign(f[1:]))[0]:
+        wc = math.exp(_bisect(log_mag, math.log(w[i]), math.log(w[i + 1])))
+        pm = math.degrees(np.angle(loop(wc))) + 180.0
+        pm = (pm + 180.0) % 360.0 - 180.0  # wrap to [-180, 180)
+        crossovers.append((wc, pm))
+
+    def imag(lg):
+        return float(np.imag(loop(math.exp(lg))))
+
+    phase_crossovers = []
+    g = np.imag(lw)
+    scale = float(np.max(np.abs(lw)))
+    for i in np.nonzero(np.sign(g[:-1]) != np.sign(g[1:]))[0]:
+        wp = math.exp(_bisect(imag, math.log(w[i]), math.log(w[i + 1])))
+        lp = complex(loop(wp))
+        # Skip passages through the origin (undamped anti-resonance zeros).
+        if lp.real < 0.0 and abs(lp) > 1e-12 * scale:
+            phase_crossovers.append((wp, 1.0 / abs(lp)))
+
+    if crossovers:
+        wc, pm = min(crossovers, key=lambda c: abs(c[1]))
+    else:
+        wc, pm = math.nan, math.inf
+    if phase_crossovers:
+        wpc, gm = min(phase_crossovers, key=lambda c: abs(math.log(c[1])))
+    else:
+        wpc, gm = math.nan, math.inf
+
+    ms = float(np.max(np.abs(1.0 / (1.0 + lw))))
+
+    if delay > 0.0:
+        num_d, den_d = _pade(delay)
+        char = np.polyadd(np.polymul(den_l, den_d), np.polymul(num_l, num_d))
+    else:
+        char = np.polyadd(den_l, num_l)
+    stable = bool(np.all(np.real(np.roots(char)) < 0.0))
+
+    bandwidth = math.nan
+    if stable:
+        num_ry = np.polymul(num_r, num_p)
+
+        def t_ry(wq):
+            s = 1j * np.asarray(wq)
+            lq = loop(wq)
+            return (
+                np.polyval(num_ry, s)
+                / np.polyval(den_l, s)
+                * np.exp(-s * delay)
+                / (1.0 + lq)
+            )
+
+        level = abs(complex(t_ry(w[0]))) / math.sqrt(2.0)
+        below = np.nonzero(np.abs(t_ry(w)) < level)[0]
+        if below.size and below[0] > 0:
+            k = below[0]
+            bandwidth = math.exp(
+                _bisect(
+                    lambda lg: abs(complex(t_ry(math.exp(lg)))) - level,
+                    math.log(w[k - 1]),
+                    math.log(w[k]),
+                )
+            )
+
+    return Margins(
+        pm_deg=float(pm),
+        wc=float(wc),
+        gm=float(gm),
+        gm_db=20.0 * math.log10(gm) if math.isfinite(gm) else math.inf,
+        wpc=float(wpc),
+        ms=ms,
+        bandwidth=bandwidth,
+        stable=stable,
+        crossovers=tuple(crossovers),
+        phase_crossovers=tuple(phase_crossovers),
+    )
+
+
+def max_stable_gain(
+    output: str = "omega2", params: RigParams = DEFAULT_RIG, kp_max: float = 10.0
+) -> float:
+    """Return the largest Kp [V·s/rad] (with Ki = Kp/Tm) keeping the loop stable.
+
+    Parameters
+    ----------
+    output : str
+        ``"omega1"`` or ``"omega2"``.
+    params : RigParams
+        Rig parameters.
+    kp_max : float
+        Search limit [V·s/rad]; returned if the loop is stable up to it.
+
+    Returns
+    -------
+    float
+        Stability limit of Kp, assuming a single stable interval starting at
+        Kp = 0+ (true for this plant).
+    """
+    num_p, den_p = plant_transfer_functions(params)[output]
+
+    def stable(kp: float) -> bool:
+        num_l = np.polymul([kp, kp / params.Tm], num_p)
+        char = np.polyadd(np.polymul([1.0, 0.0], den_p), num_l)
+        return bool(np.all(np.real(np.roots(char)) < 0.0))
+
+    if stable(kp_max):
+        return kp_max
+    lo, hi = 1e-9, kp_max
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo
+
+
+def _row(label: str, m: Margins) -> str:
+    gm = "inf" if math.isinf(m.gm_db) else f"{m.gm_db:7.2f}"
+    wpc = "-" if math.isnan(m.wpc) else f"{m.wpc:7.2f}"
+    bw = "-" if math.isnan(m.bandwidth) else f"{m.bandwidth:7.2f}"
+    return (
+        f"{label:<34} {m.wc:8.2f} {m.pm_deg:8.2f} {gm:>8} {wpc:>8} "
+        f"{m.ms:6.3f} {bw:>8} {'yes' if m.stable else 'NO':>7}"
+    )
+
+
+def main() -> None:
+    """Print the plant facts, the design and the margins tables."""
+    p = DEFAULT_RIG
+    num1, den = plant_transfer_functions(p)["omega1"]
+    print("Linearised two-mass plant (backlash closed, friction neglected)")
+    print(f"  b = km*ka/R = {p.b:.4g} N·m/V, d = km*ke/R = {p.d:.4g} N·m·s/rad")
+    print(f"  DC gain ka/ke = {p.ka / p.ke:.4g} rad/s/V, Tm = {p.Tm:.4g} s")
+    print(f"  anti-resonance sqrt(C/J2) = {p.w_antires:.4f} rad/s")
+    print(f"  undamped resonance = {p.w_res_undamped:.4f} rad/s")
+    print(f"  poles  = {np.array2string(np.roots(den), precision=4)}")
+    print(f"  zeros(ω1) = {np.array2string(np.roots(num1), precision=4)}")
+
+    kp_raw, ki_raw = design_pi(p)
+    kp, ki = 0.47, 0.78
+    print(
+        f"\nDesign (wc_ratio 0.6): Kp = {kp_raw:.4f}, Ki = {ki_raw:.4f} "
+        f"-> rounded defaults Kp = {kp}, Ki = {ki}"
+    )
+
+    header = (
+        f"{'case':<34} {'wc':>8} {'PM':>8} {'GM[dB]':>8} {'wpc':>8} "
+        f"{'Ms':>6} {'BW':>8} {'stable':>7}"
+    )
+    print("\n" + header + "\n" + "-" * len(header))
+    rows = [
+        ("PI on ω1, contact", margins(kp, ki)),
+        ("PI on ω1, contact, ZOH h=1 ms", margins(kp, ki, delay=0.5e-3)),
+        ("PI on ω1, gap open (J1 only)", margins(kp, ki, contact=False)),
+        ("same PI on ω2, contact", margins(kp, ki, output="omega2")),
+        ("unrounded design on ω1", margins(kp_raw, ki_raw)),
+    ]
+    for label, m in rows:
+        print(_row(label, m))
+    print("  (wc, wpc, BW in rad/s; PM in deg; Ms = max|1/(1+L)|)")
+    all_x = ", ".join(f"{w:.2f} rad/s: {pm:.2f}°" for w, pm in rows[0][1].crossovers)
+    print(f"  all ω1 gain crossovers: {all_x}")
+
+    print("\nCrossover trade-off (Ki = Kp/Tm)")
+    print(header + "\n" + "-" * len(header))
+    for ratio in (0.3, 0.6, 1.0, 1.5):
+        kpr, kir = design_pi(p, ratio)
+        for out in ("omega1", "omega2"):
+            label = f"ratio {ratio}: Kp={kpr:.3f} Ki={kir:.3f} {out}"
+            print(_row(label, margins(kpr, kir, output=out)))
+
+    kp_lim = max_stable_gain(output="omega2")
+    print(
+        f"\nω2 feedback with Ki = Kp/Tm is stable only for Kp < {kp_lim:.4f} V·s/rad"
+        f" ({kp_lim / kp_raw:.3f} x the ω1 design)"
+    )
+
+    try:
+        import control as ct  # optional cross-check only
+    except ImportError:
+        print("\n(python-control not installed: no cross-check)")
+        return
+    print("\npython-control cross-check (gm, pm, sm, wpc, wgc, wms):")
+    for out in ("omega1", "omega2"):
+        num, den = plant_transfer_functions(p)[out]
+        loop_tf = ct.tf([kp, ki], [1.0, 0.0]) * ct.tf(num, den)
+        print(f"  {out}: {tuple(float(x) for x in ct.stability_margins(loop_tf))}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Interoperability: the scenarios and FMUs in other FMI tools (SSP, libcosim, cross-check)."""

@@ -1,0 +1,103 @@
+"""SSP 1.0 export of a scenario: SystemStructure.ssd, the FMUs and the parameter values (SSV).
+
+The same :class:`~scenarios.catalog.Scenario` that wires the project's master is written as
+a System of FMU Components with the connectors that are connected or parametrized, the
+Connections, and one ParameterBinding (an ``.ssv`` file) per component, so a third-party
+SSP tool (libcosim, OMSimulator, FMPy's ``simulate_ssp``) loads the same system.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+from xml.etree.ElementTree import Element, SubElement, register_namespace, tostring
+
+from fmpy import read_model_description
+
+from ..catalog import Scenario
+from ..paths import FMU_DIR
+
+SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+_TYPES = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean", "String": "String"}
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+# The standard's prefixes: libcosim's SSP parser matches element names with them literally
+# ("ssd:SystemStructureDescription"), so ElementTree's default ns0/ns1 would not load there.
+for _prefix, _uri in (("ssc", SSC), ("ssd", SSD), ("ssv", SSV)):
+    register_namespace(_prefix, _uri)
+
+
+def _xml(root: Element) -> bytes:
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + tostring(root, encoding="utf-8")
+
+
+def _ssv(name: str, values: dict[str, Any], types: dict[str, str]) -> bytes:
+    root = Element(f"{{{SSV}}}ParameterSet", {"version": "1.0", "name": name})
+    params = SubElement(root, f"{{{SSV}}}Parameters")
+    for var, value in sorted(values.items()):
+        p = SubElement(params, f"{{{SSV}}}Parameter", name=var)
+        kind = _TYPES[types[var]]
+        text = str(bool(value)).lower() if kind == "Boolean" else (repr(float(value)) if kind == "Real"
+                                                                     else str(int(value)))
+        SubElement(p, f"{{{SSV}}}{kind}", value=text)
+    return _xml(root)
+
+
+def system_structure(scenario: Scenario, parameters: dict[str, Any], stop_time: float,
+                     fmu_dir: Path = FMU_DIR) -> tuple[bytes, dict[str, bytes]]:
+    """The SSD document and the SSV files (by archive path) of a scenario."""
+    mds = {c: read_model_description(str(fmu_dir / f"{m}.fmu")) for c, m in scenario.components.items()}
+    used: dict[str, set[str]] = defaultdict(set)
+    for src, dst in scenario.connections:
+        for ref in (src, dst):
+            comp, var = ref.split(".", 1)
+            used[comp].add(var)
+    by_comp: dict[str, dict[str, Any]] = defaultdict(dict)
+    for ref, value in parameters.items():
+        comp, var = ref.split(".", 1)
+        by_comp[comp][var] = value
+        used[comp].add(var)
+
+    root = Element(f"{{{SSD}}}SystemStructureDescription", {"version": "1.0", "name": scenario.name})
+    system = SubElement(root, f"{{{SSD}}}System", name=scenario.name, description=scenario.description)
+    elements = SubElement(system, f"{{{SSD}}}Elements")
+    ssv_files: dict[str, bytes] = {}
+    for comp, model in scenario.components.items():
+        variables = {v.name: v for v in mds[comp].modelVariables}
+        element = SubElement(elements, f"{{{SSD}}}Component", name=comp, source=f"resources/{model}.fmu",
+                             type="application/x-fmu-sharedlibrary")
+        connectors = SubElement(element, f"{{{SSD}}}Connectors")
+        for var in sorted(used[comp], key=lambda n: variables[n].valueReference):
+            v = variables[var]
+            connector = SubElement(connectors, f"{{{SSD}}}Connector", name=var, kind=v.causality)
+            SubElement(connector, f"{{{SSC}}}{_TYPES[v.type]}")
+        if by_comp.get(comp):
+            path = f"resources/{comp}.ssv"
+            ssv_files[path] = _ssv(comp, by_comp[comp], {n: variables[n].type for n in by_comp[comp]})
+            bindings = SubElement(element, f"{{{SSD}}}ParameterBindings")
+            SubElement(bindings, f"{{{SSD}}}ParameterBinding", source=path)
+    connections = SubElement(system, f"{{{SSD}}}Connections")
+    for src, dst in scenario.connections:
+        (sc, sv), (dc, dv) = src.split(".", 1), dst.split(".", 1)
+        SubElement(connections, f"{{{SSD}}}Connection", startElement=sc, startConnector=sv, endElement=dc,
+                   endConnector=dv)
+    SubElement(root, f"{{{SSD}}}DefaultExperiment", startTime="0", stopTime=repr(float(stop_time)))
+    return _xml(root), ssv_files
+
+
+def export_ssp(scenario: Scenario, path: Path, parameters: dict[str, Any] | None = None,
+               stop_time: float | None = None, fmu_dir: Path = FMU_DIR) -> Path:
+    """Write ``scenario`` (one variant's ``parameters``) as an ``.ssp`` archive at ``path``."""
+    params = scenario.parameters if parameters is None else parameters
+    ssd, ssvs = system_structure(scenario, params, stop_time or scenario.stop_time, fmu_dir)
+    entries = {"SystemStructure.ssd": ssd, **ssvs}
+    for model in sorted(set(scenario.components.values())):
+        entries[f"resources/{model}.fmu"] = (fmu_dir / f"{model}.fmu").read_bytes()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        for name in sorted(entries):
+            z.writestr(zipfile.ZipInfo(name, date_time=_ZIP_DATE), entries[name])
+    return path

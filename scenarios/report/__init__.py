@@ -1,0 +1,1 @@
+"""Reports of a run: per-phase metrics and figures."""

@@ -1,0 +1,54 @@
+"""Figures of a scenario run (matplotlib, no screen needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from ..catalog import Scenario  # noqa: E402
+from ..results import RunResult  # noqa: E402
+
+PANELS = (
+    ("plant.omega1", "motor speed ω1 [rad/s]", "Motor speed (paper Fig. 3c)"),
+    ("plant.q2", "load position q2 [rad]", "Load position (paper Fig. 3d)"),
+    ("plant.omega2", "load speed ω2 [rad/s]", "Load speed and reference"),
+    ("switch.u", "command u_a [V]", "Applied command"),
+    ("abc.theta1_hat", "θ̂1 [rad]", "Backlash estimate θ̂1 (true: δ)"),
+    ("abc.theta2_hat", "θ̂2 [1/s²]", "Friction estimate θ̂2 (true: α/J2)"),
+)
+
+
+def plot_run(scenario: Scenario, results: dict[str, RunResult], path: Path,
+             truths: dict[str, tuple[float, float]] | None = None) -> Path:
+    """Save the scenario's figure to ``path``: one panel per signal, one line per variant."""
+    fig, axes = plt.subplots(3, 2, figsize=(13, 10), sharex=True)
+    switch_times = {p.start for p in scenario.phases[1:]}
+    for ax, (signal, ylabel, title) in zip(axes.flat, PANELS, strict=True):
+        for label, res in results.items():
+            name = label or scenario.name
+            ax.plot(res.time, res.data[signal], lw=1.0, label=name)
+            if signal == "plant.omega2":
+                ax.plot(res.time, res.data["ref.y_d"], "k--", lw=0.8, label=f"y_d ({name})" if label else "y_d")
+            if truths and signal in ("abc.theta1_hat", "abc.theta2_hat"):
+                value = truths[label][0 if signal == "abc.theta1_hat" else 1]
+                ax.axhline(value, color=ax.lines[-1].get_color(), ls=":", lw=0.8, label=f"true ({name})")
+        for ts in switch_times:
+            ax.axvline(ts, color="red", ls="--", lw=0.9, label=f"switch at {ts:g} s")
+        ax.set_title(title, fontsize=10)
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    for ax in axes[-1]:
+        ax.set_xlabel("time t [s]")
+    stopped = [f"{k or scenario.name}: {r.stopped}" for k, r in results.items() if r.stopped]
+    fig.suptitle(f"{scenario.name}: {scenario.description}" + ("\n" + "; ".join(stopped) if stopped else ""),
+                 fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

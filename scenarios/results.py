@@ -1,0 +1,40 @@
+"""Recorded signals of a run, from any engine (the master, libcosim, a container), and their CSV form."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class RunResult:
+    """Recorded signals: ``data[name]`` arrays sampled at ``time``; ``stopped`` says why a run ended early."""
+
+    time: np.ndarray
+    data: dict[str, np.ndarray]
+    stopped: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def write_csv(path: Path, result: RunResult) -> Path:
+    """CSV after the FMI cross-check rules: quoted header, time first, one row per sample."""
+    names = list(result.data)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    table = np.column_stack([result.time, *(result.data[n] for n in names)]) if len(result.time) else None
+    with path.open("w") as f:
+        f.write(",".join(f'"{n}"' for n in ["time", *names]) + "\n")
+        if table is not None:
+            for row in table.tolist():
+                f.write(",".join(map(repr, row)) + "\n")
+    return path
+
+
+def read_csv(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Time and signals of a CSV with a (quoted) header and time in the first column."""
+    with path.open() as f:
+        header = [h.strip().strip('"') for h in f.readline().split(",")]
+    table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return table[:, 0], {h: table[:, i] for i, h in enumerate(header) if i > 0}

@@ -1,0 +1,63 @@
+"""Run a scenario end to end: build missing FMUs, simulate each variant, write CSV, metrics and figure."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from . import build
+from .catalog import Scenario, true_theta
+from .interop.ssp import export_ssp
+from .master import Master
+from .report.metrics import PhaseMetrics, as_dict, format_table, phase_metrics
+from .report.plots import plot_run
+from .results import RunResult, write_csv
+
+
+@dataclass
+class Report:
+    """What a scenario run produced."""
+
+    scenario: Scenario
+    results: dict[str, RunResult]
+    metrics: list[tuple[str, PhaseMetrics]]
+    csv_files: list[Path]
+    ssp_files: list[Path]
+    figure: Path | None
+    table: str
+
+
+def run_scenario(scenario: Scenario, out_dir: Path, stop_time: float | None = None, step: float | None = None,
+                 overrides: dict[str, Any] | None = None, plot: bool = True, ordering: str = "gauss-seidel",
+                 output_interval: float | None = None) -> Report:
+    """Simulate every variant of ``scenario`` and write its outputs into ``out_dir``."""
+    if build.missing_fmus():
+        build.build_all()
+    if stop_time is not None:
+        scenario = scenario.shortened(stop_time)
+    h = step or scenario.step
+    results: dict[str, RunResult] = {}
+    metrics: list[tuple[str, PhaseMetrics]] = []
+    csv_files: list[Path] = []
+    ssp_files: list[Path] = []
+    truths = {}
+    for label, _ in scenario.variants:
+        params = scenario.variant_parameters(label, overrides)
+        truths[label] = true_theta(params)
+        master = Master(scenario.components, list(scenario.connections), params, ordering=ordering)
+        res = master.run(scenario.stop_time, h, record=list(scenario.record), output_interval=output_interval)
+        results[label] = res
+        stem = scenario.name + (f"_{label}" if label else "")
+        csv_files.append(write_csv(out_dir / f"{stem}.csv", res))
+        ssp_files.append(export_ssp(scenario, out_dir / f"{stem}.ssp", params))
+        metrics += [(label, phase_metrics(res.time, res.data, p)) for p in scenario.phases]
+    table = format_table(metrics)
+    (out_dir / f"{scenario.name}_metrics.txt").write_text(table + "\n")
+    (out_dir / f"{scenario.name}_metrics.json").write_text(json.dumps(
+        {"scenario": scenario.name, "step": h, "ordering": ordering,
+         "stopped": {k: r.stopped for k, r in results.items()},
+         "metrics": [{"variant": v, **as_dict(m)} for v, m in metrics]}, indent=2) + "\n")
+    figure = plot_run(scenario, results, out_dir / f"{scenario.name}.png", truths) if plot else None
+    return Report(scenario, results, metrics, csv_files, ssp_files, figure, table)

@@ -1,0 +1,129 @@
+"""BacksteppingController.fmu through fmpy, against the plain functions it adapts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from fmpy import read_model_description, simulate_fmu
+
+from controller_fmu.backstepping import law as bs
+from controller_fmu.backstepping.sampled import BacksteppingLaw, Reference
+from fmu_common import rig
+from tests.fmu_util import Instance
+
+X = (9.5, 0.045, 0.2)  # omega2, x2, x3
+REF = Reference(10.0, 0.5, -0.1, 0.02)
+
+
+
+def _law(**gains) -> BacksteppingLaw:
+    coeffs = bs.KnownCoefficients.from_plant(**rig.KNOWN)
+    return BacksteppingLaw(coeffs, bs.BacksteppingGains(**gains))
+
+
+def _abc(fmus, start=None) -> Instance:
+    inst = Instance(fmus["BacksteppingController"])
+    inst.init({"omega2": X[0], "x2": X[1], "x3": X[2], "y_d": REF.yd, "dy_d": REF.dyd, "d2y_d": REF.d2yd,
+               "d3y_d": REF.d3yd, **(start or {})})
+    return inst
+
+
+def test_backstepping_dependencies(fmus):
+    md = read_model_description(fmus["BacksteppingController"])
+    deps = {u.variable.name: sorted(d.name for d in u.dependencies) for u in md.outputs}
+    inputs = sorted(["omega2", "x2", "x3", "y_d", "dy_d", "d2y_d", "d3y_d"])
+    for name in ("u_a", "z1", "z2", "z3", "V"):
+        assert deps[name] == inputs
+    assert deps["theta1_hat"] == [] and deps["theta2_hat"] == []
+
+
+def test_backstepping_output_and_adaptation_match_the_law(fmus):
+    inst = _abc(fmus, {"theta1_0": 0.01, "theta2_0": 20.0})
+    law = _law()
+    theta = (0.01, 20.0)
+    out = law.evaluate(X, theta, REF)
+    # the output is there before any doStep: direct feedthrough from the inputs just set
+    u, z1, z2, z3 = inst.get("u_a", "z1", "z2", "z3")
+    assert u == law.command(out) and (z1, z2, z3) == (out.z1, out.z2, out.z3)
+    for k in range(20):
+        inst.fmu.doStep(k * 1e-3, 1e-3)
+        theta = law.advance(X, theta, REF, 1e-3)
+    assert inst.get("theta1_hat", "theta2_hat") == list(theta)
+    inst.free()
+
+
+def test_backstepping_disabled_does_not_adapt(fmus):
+    inst = _abc(fmus, {"theta1_0": 0.01, "theta2_0": 20.0, "enable": False, "track": False})
+    for k in range(50):
+        inst.fmu.doStep(k * 1e-3, 1e-3)
+    assert inst.get("theta1_hat", "theta2_hat") == [0.01, 20.0]
+    inst.free()
+
+
+def test_backstepping_disabled_tracks_the_applied_voltage(fmus):
+    # At the PID's steady state (10 rad/s, twist delta + alpha/C, 0.8333 V) the tracked estimates
+    # make the design model consistent, and the first command equals the applied voltage.
+    x, u_pid = (10.0, 0.045, 0.0), (0.05 * 2.0 / 0.1 + 0.1 * 10.0) / 2.4
+    inst = Instance(fmus["BacksteppingController"])
+    inst.init({"omega2": x[0], "x2": x[1], "x3": x[2], "y_d": 10.0, "enable": False, "u_applied": u_pid})
+    inst.fmu.doStep(0.0, 1e-3)
+    theta = inst.get("theta1_hat", "theta2_hat")
+    assert theta == list(_law().tracked_estimates(x, (0.0, 0.0), Reference(10.0), u_pid))
+    assert theta[1] == pytest.approx(0.05 / 2e-3, rel=1e-9)  # alpha/J2 exactly
+    assert inst.get("u_a")[0] == pytest.approx(u_pid, rel=1e-9)  # bumpless
+    inst.free()
+
+
+def test_backstepping_output_is_limited(fmus):
+    inst = _abc(fmus, {"u_max": 2.0})
+    inst.set("y_d", 1000.0)
+    assert inst.get("u_a") == [2.0]
+    inst.free()
+
+
+@pytest.mark.parametrize("name,value,needle", [("a", 40.0, "a*theta1_max"), ("c1", 0.0, "c1"),
+                                               ("J2", -1.0, "J2"), ("theta1_0", 0.05, "theta1_0")])
+
+
+def test_backstepping_bad_parameters(fmus, name, value, needle):
+    inst = Instance(fmus["BacksteppingController"])
+    inst.fmu.setupExperiment(startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    inst.set(name, value)
+    with pytest.raises(Exception, match="status 3"):
+        inst.fmu.exitInitializationMode()
+    assert any(needle in m for m in inst.errors()), inst.log
+    inst.fmu.freeInstance()
+
+
+def test_backstepping_tunable_gain_rejected_when_invalid(fmus):
+    inst = _abc(fmus)
+    inst.set("c2", 20.0)  # valid: accepted after initialization
+    assert inst.get("c2") == [20.0]
+    with pytest.raises(Exception, match="status 3"):
+        inst.set("theta1_max", 0.05)  # a*theta1_max = 1.5
+    assert inst.get("theta1_max") == [bs.BacksteppingGains().theta1_max]
+    inst.free()
+
+
+def test_backstepping_non_finite_input(fmus):
+    inst = _abc(fmus)
+    inst.set("x2", float("nan"))
+    with pytest.raises(Exception, match="status 3"):
+        inst.fmu.doStep(0.0, 1e-3)
+    assert any("x2" in m for m in inst.errors())
+    inst.free()
+
+
+def test_backstepping_with_input_file(fmus):
+    t = np.array([0.0, 0.5, 0.5, 1.0])
+    signals = np.array([(tk, 9.5, 0.045, 0.0, y) for tk, y in zip(t, [10.0, 10.0, 11.0, 11.0], strict=True)],
+                       dtype=[("time", float), ("omega2", float), ("x2", float), ("x3", float), ("y_d", float)])
+    res = simulate_fmu(fmus["BacksteppingController"], input=signals, start_values={"theta2_0": 25.0},
+                       stop_time=1.0, step_size=1e-3, output_interval=1e-3)
+    law, theta = _law(), (0.0, 25.0)
+    for k in range(1000):
+        ref = Reference(10.0 if k * 1e-3 < 0.5 - 1e-9 else 11.0)
+        theta = law.advance((9.5, 0.045, 0.0), theta, ref, 1e-3)
+    assert res["theta2_hat"][-1] == pytest.approx(theta[1], rel=1e-12)
+    assert res["z1"][-1] == pytest.approx(9.5 - 11.0)

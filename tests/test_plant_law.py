@@ -1,0 +1,175 @@
+"""Plant physics and its event-located integrator, without FMI."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from plant_fmu import physics
+from plant_fmu.hybrid import DriveIntegrator, expm
+from plant_fmu.physics import DriveParameters
+from tests.reference_plant import simulate_reference
+
+P = DriveParameters()
+
+# A voltage profile that reverses direction through the gap several times, with stick phases
+# (|0.35 V| cannot overcome the friction). Levels change on a 10 ms grid.
+PROFILE = [(1.0, 5.0), (2.0, -5.0), (3.0, 3.0), (4.0, -4.0), (5.0, 0.35), (6.0, -0.35), (7.0, 6.0),
+           (8.0, -6.0), (9.0, 2.0), (10.0, 0.0)]
+
+
+def run(p: DriveParameters, h: float, t_end: float, u_of_t, M_load: float = 0.0, y0=None):
+    integ = DriveIntegrator(p)
+    n = round(t_end / h)
+    state = integ.initial_state(np.zeros(4) if y0 is None else np.asarray(y0, float), u_of_t(0.0), M_load)
+    ys = [state.y.copy()]
+    modes = [state.mode]
+    for k in range(n):
+        state, _ = integ.advance(state, u_of_t(k * h), M_load, h)
+        ys.append(state.y.copy())
+        modes.append(state.mode)
+    return np.arange(n + 1) * h, np.array(ys), modes
+
+
+def profile_u(t: float) -> float:
+    for t_end, u in PROFILE:
+        if t < t_end - 1e-9:
+            return u
+    return PROFILE[-1][1]
+
+
+def test_expm_matches_scipy():
+    rng = np.random.default_rng(1)
+    for scale in (1e-3, 0.3, 5.0, 60.0):
+        M = rng.normal(size=(7, 7)) * scale
+        assert np.allclose(expm(M), scipy.linalg.expm(M), rtol=1e-11, atol=1e-12 * np.abs(scipy.linalg.expm(M)).max())
+
+
+def test_no_torque_inside_dead_zone():
+    for x2 in np.linspace(-P.delta, P.delta, 41):
+        assert physics.shaft_torque(float(x2), 3.0, P) == 0.0
+    assert physics.shaft_torque(P.delta + 0.01, 0.0, P) == pytest.approx(P.C * 0.01)
+    # Motor spins inside the gap: the load, at rest, never moves.
+    y0 = [0.0, 0.0, 0.0, 0.0]
+    t, y, modes = run(P, 1e-3, 0.02, lambda t: 0.5, y0=y0)
+    x2 = y[:, 0] - y[:, 2]
+    assert np.all(np.abs(x2) < P.delta)
+    assert np.all(y[:, 2:] == 0.0)
+
+
+def test_steady_speed_closed_form():
+    u = 3.0
+    _, y, modes = run(P, 1e-3, 12.0, lambda t: u)  # mechanical time constant 0.6 s
+    w_inf = (P.ka * u - P.R * P.alpha / P.km) / P.ke
+    assert modes[-1] == (1, 1)
+    assert y[-1, 1] == pytest.approx(w_inf, rel=1e-6)
+    assert y[-1, 3] == pytest.approx(w_inf, rel=1e-6)
+    # the twist settles where the spring carries the friction
+    assert y[-1, 0] - y[-1, 2] == pytest.approx(P.delta + P.alpha / P.C, rel=1e-6)
+
+
+def test_stick_holds_the_load_exactly():
+    # 0.2 V: at stall the motor gives km*ka*u/R = 0.024 N·m, and at most twice that while the
+    # spring swings (< alpha). Start in contact, so there is no impact through the gap.
+    t, y, modes = run(P, 1e-3, 3.0, lambda t: 0.2, y0=[P.delta, 0.0, 0.0, 0.0])
+    Ts = np.array([physics.shaft_torque(a - b, c - d, P) for a, c, b, d in y])
+    assert np.all(np.abs(Ts) < P.alpha)
+    assert np.all(y[:, 2] == 0.0) and np.all(y[:, 3] == 0.0)  # not a creep of 1e-15
+    assert all(m[1] == 0 for m in modes)
+    # a load torque larger than alpha breaks it free immediately
+    integ = DriveIntegrator(P)
+    state = integ.initial_state(y[-1], 0.2, 0.0)
+    state, _ = integ.advance(state, 0.2, 0.2, 1e-3)
+    assert state.mode[1] == -1 and state.y[3] < 0
+
+
+def test_stick_slip_stick_under_load_torque():
+    # load pushed by M_load below alpha stays; above alpha it slides; back below it sticks again
+    integ = DriveIntegrator(P)
+    state = integ.initial_state(np.zeros(4), 0.0, 0.04)
+    for _ in range(100):
+        state, _ = integ.advance(state, 0.0, 0.04, 1e-3)
+    assert state.mode == (0, 0) and state.y[3] == 0.0
+    for _ in range(5):
+        state, _ = integ.advance(state, 0.0, 0.06, 1e-3)
+    assert state.mode[1] == -1
+    # negative speed decelerates under -alpha... net torque = -0.06 + 0.05 < 0 keeps sliding
+    assert state.y[3] == pytest.approx(-(0.06 - 0.05) / P.J2 * 5e-3, rel=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_energy_never_increases_without_voltage(seed):
+    rng = np.random.default_rng(seed)
+    y0 = rng.normal(size=4) * [0.05, 30.0, 0.05, 30.0]
+    _, y, _ = run(P, 1e-3, 2.0, lambda t: 0.0, y0=y0)
+    e = np.array([physics.energy(s, P) for s in y])
+    assert np.all(np.diff(e) <= 1e-12 * e[0])
+    assert e[-1] < e[0]
+
+
+def test_smooth_model_vector_field_is_eq_9():
+    p = DriveParameters(shaft_model=physics.SMOOTH_SHAFT, friction_model=physics.SMOOTH_FRICTION, u_max=1e9)
+    from plant_fmu.hybrid import mode_rhs
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        y = rng.normal(size=4) * [0.1, 20.0, 0.1, 20.0]
+        u = float(rng.uniform(-10, 10))
+        dy = mode_rhs(y, (None, None), p.ka * u, 0.0, p)
+        x = np.array([y[3], y[0] - y[2], y[1] - y[3]])
+        dx = np.array([dy[3], dy[0] - dy[2], dy[1] - dy[3]])
+        # eq. (9) written out here, independently of physics.smooth_model_rhs
+        sp = x[1] - p.delta * math.tanh(p.a * x[1])
+        fr = p.alpha / p.J2 * math.tanh(p.b * x[0])
+        eq9 = [p.C / p.J2 * sp - fr, x[2],
+               -(p.C / p.J1 + p.C / p.J2) * sp + fr - p.ke * p.km / (p.J1 * p.R) * (x[0] + x[2])
+               + p.km * p.ka / (p.J1 * p.R) * u]
+        assert np.allclose(dx, eq9, rtol=1e-12, atol=1e-9)
+        assert np.allclose(physics.smooth_model_rhs(x, u, p), eq9, rtol=1e-12, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def reference():
+    t_out = np.round(np.arange(0, 1001) * 0.01, 10)
+    segs = [(t_end, u, 0.0) for t_end, u in PROFILE]
+    return t_out, simulate_reference(P, segs, t_out)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("h,bound", [(1e-3, 1e-6), (1e-2, 1e-4)])
+def test_accuracy_against_solve_ivp(reference, h, bound):
+    t_out, y_ref = reference
+    t, y, _ = run(P, h, 10.0, profile_u)
+    stride = round(0.01 / h)
+    y = y[::stride]
+    err = np.abs(y - y_ref)
+    # 1e-6 relative or 1e-8 absolute at 1 ms; 1e-4 at 10 ms
+    tol = np.maximum(bound * np.abs(y_ref), 1e-8 if h == 1e-3 else bound)
+    assert np.all(err <= tol), f"max error {err.max():.3g} at {t_out[np.argmax(err.max(axis=1))]:.3f} s"
+
+
+@pytest.mark.slow
+def test_result_independent_of_step(reference):
+    _, y_ref = reference
+    _, y1, _ = run(P, 1e-3, 10.0, profile_u)
+    _, y10, _ = run(P, 1e-2, 10.0, profile_u)
+    assert np.max(np.abs(y1[::10] - y10)) < 1e-8
+
+
+def test_viscous_and_smooth_options_run_and_dissipate():
+    for p in (DriveParameters(d_shaft=0.01, d_load=1e-4),
+              DriveParameters(shaft_model=physics.SMOOTH_SHAFT),
+              DriveParameters(friction_model=physics.SMOOTH_FRICTION)):
+        _, y, _ = run(p, 1e-3, 1.0, lambda t: 0.0, y0=[0.1, 20.0, 0.0, -10.0])
+        e = np.array([physics.energy(s, p) for s in y])
+        assert np.all(np.diff(e) <= 1e-9 * e[0])
+
+
+def test_parameter_problems_name_the_variable():
+    probs = physics.parameter_problems(DriveParameters(J1=0.0, delta=-0.1, R=float("nan")))
+    text = " ".join(probs)
+    assert "J1 = 0.0" in text and "delta = -0.1" in text and "R = nan" in text
+    assert physics.parameter_problems(P) == []

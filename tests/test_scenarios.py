@@ -1,0 +1,58 @@
+"""The paper scenario's claims, and the comparisons the other scenarios exist for, in numbers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fmu_common import rig
+from scenarios.catalog import SCENARIOS
+from scenarios.run import run_scenario
+
+pytestmark = pytest.mark.slow  # runs of 20 to 40 s of the scenarios
+
+ALPHA_OVER_J2 = rig.THETA2
+
+
+def _phases(report):
+    return {m.phase: m for _, m in report.metrics}
+
+
+def test_paper_claims(fmus, tmp_path):
+    # 20 s instead of 100 s: the PID settles in ~2 s, the switch is at 10 s
+    report = run_scenario(SCENARIOS["paper"], tmp_path, stop_time=20.0, plot=False)
+    res = report.results[""]
+    m = _phases(report)
+    assert res.stopped is None
+    assert m["ABC"].settling_time <= 1.0  # |ω2 − y_d| < 1 % of y_d within 1 s after the switch
+    t, th1, th2 = res.time, res.data["abc.theta1_hat"], res.data["abc.theta2_hat"]
+    late = t >= 15.0
+    assert np.ptp(th1[late]) <= 0.01 * th1[-1] and np.ptp(th2[late]) <= 0.01 * th2[-1]  # θ̂ converged
+    assert th2[-1] == pytest.approx(ALPHA_OVER_J2, rel=0.02)
+    assert 0.0 < th1[-1] <= 0.03
+    # bumpless: the command does not jump at the switch
+    k = int(np.searchsorted(t, 10.0))
+    assert abs(res.data["switch.u"][k] - res.data["switch.u"][k - 1]) < 0.1
+
+
+def test_tracking_backstepping_beats_pid(fmus, tmp_path):
+    report = run_scenario(SCENARIOS["tracking"], tmp_path, stop_time=40.0, plot=False)
+    m = _phases(report)
+    assert m["ABC"].rms_error < 0.5 * m["PID"].rms_error, (m["ABC"], m["PID"])
+
+
+def test_paper_as_printed_ends_cleanly_and_says_what_happened(fmus, tmp_path):
+    report = run_scenario(SCENARIOS["paper-as-printed"], tmp_path, stop_time=20.0, plot=True)
+    res = report.results[""]
+    m = _phases(report)
+    assert m["PID"].settling_time < 5.0
+    # the printed law does not hold the speed: either it diverges (and the run says where),
+    # or its error stays far outside the band
+    if res.stopped:
+        assert "t = " in res.stopped
+        assert math.isnan(m["ABC"].rms_error)
+    else:
+        assert m["ABC"].rms_error > 0.1
+    assert report.figure.exists()
