@@ -16,14 +16,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from tests.test_plant_law import PROFILE, profile_u, run  # noqa: E402
-
 from plant_fmu.hybrid import DriveIntegrator  # noqa: E402
 from plant_fmu.physics import DriveParameters  # noqa: E402
 from scenarios import build  # noqa: E402
 from scenarios.paths import FMU_DIR  # noqa: E402
 from tests.fmu_util import Instance  # noqa: E402
 from tests.reference_plant import simulate_reference  # noqa: E402
+from tests.test_plant_law import PROFILE, profile_u, run  # noqa: E402
 
 P = DriveParameters()
 

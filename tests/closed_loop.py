@@ -13,7 +13,8 @@ COMPARED = ("plant.omega1", "plant.omega2", "plant.q2", "switch.u", "abc.theta1_
 
 
 def run_master(scenario: Scenario, ordering: str = "gauss-seidel", record=COMPARED, step: float = 1e-3,
-               time_grid: str = "ns", parameters: dict | None = None, output_interval: float | None = None) -> RunResult:
+               time_grid: str = "ns", parameters: dict | None = None,
+               output_interval: float | None = None) -> RunResult:
     """``scenario`` (its default variant, or ``parameters``) through the project's master.
 
     Recorded every ``output_interval`` (default: every step).
