@@ -2,54 +2,67 @@
 
 pythonfmu 0.7 leaves gaps that this base class closes once:
 
-* **modelDescription**: it writes no units, no ``UnitDefinitions``, no
-  ``InitialUnknowns`` and no output ``dependencies`` (so every output reads as
-  direct feedthrough). :meth:`DriveSlave.to_xml` adds them from the metadata
-  given to :meth:`DriveSlave.add`, plus enumeration types and a GUID that is a
-  hash of the interface, so builds are reproducible.
-* **status**: its binary answers fmi2Fatal on any Python exception and
-  fmi2Discard when ``do_step`` returns False; it cannot answer fmi2Error. The
-  slave records the worst status it logged and the build's status shim
-  (``status_shim.c``) reads it through :data:`STATUS_VR` after every call that
-  can fail. No exception ever leaves this class, so the host never sees a
-  Fatal for bad input.
-* **state**: its get/set FMU state saves only registered variables. Here the
-  whole instance state (integrator, modes, held inputs, time) is saved.
+* **modelDescription**: it writes no units, no ``UnitDefinitions``, no ``min``/``max``, no
+  output ``dependencies`` (so every output reads as direct feedthrough) and no
+  ``InitialUnknowns``. :meth:`DriveSlave.to_xml` adds them from the metadata given to
+  :meth:`DriveSlave.add`, plus enumeration types and a GUID that is a hash of the interface,
+  so builds are reproducible.
+* **checks**: every ``fmi2Set*`` value is checked against the rules its variable was
+  declared with (:mod:`fmu_common.rules`: finite, range, enumeration items; the FMU's
+  :attr:`DriveSlave.constraints` between parameters), and against the FMI state machine
+  (what may be set in which mode). A refused value is logged with the variable, the value
+  and the rule, answers fmi2Error, and the variable keeps its old value: the instance stays
+  usable.
+* **status**: pythonfmu's binary answers fmi2Fatal on any Python exception (and then
+  releases its Python objects twice when the instance is freed) and fmi2Discard when
+  ``do_step`` returns False; it cannot answer fmi2Error. So no exception ever leaves the
+  methods pythonfmu calls here: failures become fmi2Error, which the slave records
+  (:meth:`DriveSlave.error`) and the build's status shim (``status_shim.c``) returns.
+* **state**: its get/set FMU state saves only registered variables. Here the whole instance
+  state (integrator, modes, held inputs, time, the FMI mode) is saved.
 
-Subclasses declare variables with :meth:`add`, implement
-:meth:`parameter_problems`, :meth:`initialize` and :meth:`step`.
+Subclasses declare variables with :meth:`add`, their parameter rules through ``rule=`` and
+:attr:`constraints`, and implement :meth:`initialize` and :meth:`step`.
 """
 
 from __future__ import annotations
 
 import copy
-import dataclasses
 import hashlib
 import math
 import pickle
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 from xml.etree.ElementTree import Element, SubElement, tostring
 
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
+from . import rules
 from .units import UNITS
 
-#: Reserved value reference, not in any modelDescription, through which the
-#: status shim reads (and clears) the worst status of the last call.
+#: Reserved value reference, not in any modelDescription, through which the status shim reads
+#: (and clears) the worst status of the last call.
 STATUS_VR = 2147480000
 
-_BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+# FMI 2.0 Co-Simulation modes of an instance (what the host called last).
+INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = "instantiated", "initialization mode", "stepping", "terminated"
+_BEFORE_STEPPING = frozenset({INSTANTIATED, INITIALIZATION})
+# A step must continue the last one, up to this relative tolerance on the time.
+_TIME_TOLERANCE = 1e-9
+
+_KINDS = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 _CAUSALITY = {c.name: c for c in Fmi2Causality}
 _VARIABILITY = {v.name: v for v in Fmi2Variability}
 _INITIAL = {i.name: i for i in Fmi2Initial}
-# pythonfmu's own bookkeeping: not model state.
+# pythonfmu's own bookkeeping: not model state. Attributes named _fmi* (this layer's tables),
+# _cache* (derived from the parameters) and _now (derived per instant) are not state either.
 _NOT_STATE = frozenset(
     {"vars", "log_queue", "instance_name", "resources", "visible", "guid", "author", "license",
-     "version", "copyright", "modelName", "description", "default_experiment", "_meta", "_status"}
+     "version", "copyright", "modelName", "description", "default_experiment", "_meta", "_status", "_errors",
+     "_now"}
 )
 
 
@@ -60,8 +73,7 @@ class VariableInfo:
     unit: str | None
     depends_on: tuple[str, ...] | None
     enumeration: str | None
-    minimum: float | None
-    maximum: float | None
+    rule: rules.Range | frozenset[int] | None
 
 
 @dataclass(frozen=True)
@@ -73,20 +85,42 @@ class Enumeration:
     items: tuple[tuple[str, str], ...]
     first: int = 1
 
+    @property
+    def values(self) -> frozenset[int]:
+        """The admissible values."""
+        return frozenset(range(self.first, self.first + len(self.items)))
+
+
+@dataclass(frozen=True)
+class _Setter:
+    """How one settable value reference is set: its name, where and what it may be."""
+
+    name: str
+    modes: frozenset[str]  # FMI modes in which it may be set
+    rule: rules.Range | frozenset[int] | None
+    parameter: bool
+    refusal: str  # why it cannot be set in the other modes
+
 
 class DriveSlave(Fmi2Slave):
-    """Base class of every FMU of the project (abstract: no ``do_step`` of its own model)."""
+    """Base class of every FMU of the project (abstract: no model of its own)."""
 
     author = "drive FMUs project"
     version = "0.1.0"
     license = "MIT"
     enumerations: tuple[Enumeration, ...] = ()
+    #: Rules between parameters, checked at exitInitializationMode and at a set while stepping.
+    constraints: tuple[rules.Constraint, ...] = ()
+    # Built on first use, after the subclass declared its variables.
+    _fmi_getters: dict[str, dict[int, Callable[[], Any]]] | None = None
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._meta: dict[str, VariableInfo] = {}
         self._status = Fmi2Status.ok
-        self.initialized = False
+        self._errors = 0  # errors logged so far: a call failed when it logged one
+        self._now: dict[str, Any] = {}
+        self.fmi_mode = INSTANTIATED
         self.failed_reason = ""
         self.time = 0.0
 
@@ -104,8 +138,7 @@ class DriveSlave(Fmi2Slave):
         enumeration: str | None = None,
         depends_on: Sequence[str] | None = None,
         getter: Callable[[], Any] | None = None,
-        minimum: float | None = None,
-        maximum: float | None = None,
+        rule: rules.Range | frozenset[int] | None = None,
     ) -> None:
         """Declare one FMI variable backed by the attribute ``name``.
 
@@ -127,16 +160,18 @@ class DriveSlave(Fmi2Slave):
         kind : type
             pythonfmu's ``Real``, ``Integer`` or ``Boolean``.
         enumeration : str, optional
-            Name of an :class:`Enumeration` of the class (Integer-backed).
+            Name of an :class:`Enumeration` of the class (Integer-backed; its items are the rule).
         depends_on : sequence of str, optional
             For outputs: the inputs the output reads directly (empty: none).
         getter : callable, optional
-            Computes the value when read (direct feedthrough outputs).
-        minimum, maximum : float, optional
-            Declared range of the variable.
+            Computes the value when read (outputs).
+        rule : Range or frozenset of int, optional
+            What a host may set (besides being finite): a :class:`rules.Range` (written to
+            the modelDescription as ``min``/``max``) or the admissible Integers.
         """
         if enumeration is not None:
             kind = Integer
+            rule = next(e for e in self.enumerations if e.name == enumeration).values
         if kind is Real and unit not in UNITS:
             raise ValueError(f"{name}: Real variable needs a unit from units.UNITS, got {unit!r}")
         if variability is None:
@@ -146,6 +181,8 @@ class DriveSlave(Fmi2Slave):
                 variability = "continuous" if kind is Real else "discrete"
         initial = {"parameter": "exact", "input": None, "output": "calculated"}[causality]
         if start is not None:
+            if rules.value_problem(start, rule if kind is not Boolean else None) and kind is not Boolean:
+                raise ValueError(f"{name}: start value {start!r} breaks its own rule")
             setattr(self, name, start)
         var = kind(
             name,
@@ -160,24 +197,26 @@ class DriveSlave(Fmi2Slave):
             unit=unit if kind is Real else None,
             depends_on=None if causality != "output" else tuple(depends_on or ()),
             enumeration=enumeration,
-            minimum=minimum,
-            maximum=maximum,
+            rule=rule,
         )
 
     def add_parameters(self, table: dict[str, tuple[str, str]], defaults: object, variability: str = "fixed",
-                       minimum: dict[str, float] | None = None) -> None:
-        """Declare Real parameters ``name -> (unit, text)`` with start values from the dataclass ``defaults``."""
+                       limits: dict[str, rules.Range | frozenset[int]] | None = None) -> None:
+        """Declare Real parameters ``name -> (unit, text)``, start values from ``defaults``, rules from ``limits``."""
         for name, (unit, text) in table.items():
             self.add(name, float(getattr(defaults, name)), causality="parameter", variability=variability,
-                     unit=unit, description=f"{text} [{unit}]", minimum=(minimum or {}).get(name))
+                     unit=unit, description=f"{text} [{unit}]", rule=(limits or {}).get(name))
 
     def parameters_as(self, cls: type, key: str = "_cache_params") -> Any:
         """The dataclass ``cls`` filled from the attributes of the same names (rebuilt after a change)."""
-        return self.cached(key, lambda: cls(**{f.name: getattr(self, f.name) for f in dataclasses.fields(cls)}))
+        value = self.__dict__.get(key)
+        if value is None:
+            value = self.__dict__[key] = cls(**{n: getattr(self, n) for n in cls.__dataclass_fields__})
+        return value
 
     # ------------------------------------------------------------------ model hooks
     def parameter_problems(self) -> list[str]:
-        """Return one message per non-physical parameter (empty when all are valid)."""
+        """Extra checks of the parameters at exitInitializationMode, beyond the declared rules."""
         return []
 
     def initialize(self) -> None:
@@ -191,55 +230,102 @@ class DriveSlave(Fmi2Slave):
         """
         raise NotImplementedError
 
+    # ------------------------------------------------------------------ derived data
+    def cached(self, key: str, factory: Callable[[], Any]) -> Any:
+        """Data derived from the parameters (``key`` starts with ``_cache``), built on first use after a change."""
+        value = self.__dict__.get(key)
+        if value is None:
+            value = self.__dict__[key] = factory()
+        return value
+
+    def now(self, key: str, factory: Callable[[], Any]) -> Any:
+        """Data derived from the inputs, parameters and state (an evaluation of a law), once per instant.
+
+        Dropped at every set, step and state restore: outputs read after the same inputs
+        share one evaluation.
+        """
+        value = self._now.get(key)
+        if value is None:
+            value = self._now[key] = factory()
+        return value
+
+    def clear_caches(self) -> None:
+        """Drop derived data: parameters changed or a state was restored."""
+        for key in [k for k in self.__dict__ if k.startswith("_cache")]:
+            del self.__dict__[key]
+        self._now.clear()
+
     # ------------------------------------------------------------------ status
     def error(self, message: str) -> None:
         """Log ``message`` with fmi2Error and make the current FMI call return fmi2Error."""
         self.log(f"{self.instance_name}: {message}", Fmi2Status.error)
         self._status = max(self._status, Fmi2Status.error)
+        self._errors += 1
 
     def _guard(self, what: str, call: Callable[[], Any]) -> Any:
-        # Python exceptions must not reach pythonfmu's binary (fmi2Fatal, instance torn down).
+        # Python exceptions must not reach pythonfmu's binary (fmi2Fatal, objects released twice).
         try:
             return call()
         except Exception as exc:  # noqa: BLE001 - every failure becomes an fmi2Error
             self.error(f"{what} failed: {type(exc).__name__}: {exc}")
             return None
 
-    # ------------------------------------------------------------------ FMI calls
+    def _allowed(self, call: str, *modes: str) -> bool:
+        if self.fmi_mode in modes:
+            return True
+        self.error(f"{call} is not allowed in {self.fmi_mode} (allowed in {', '.join(modes)})")
+        return False
+
+    # ------------------------------------------------------------------ FMI calls: modes
     def setup_experiment(self, start_time: float, stop_time: float | None = None,
                          tolerance: float | None = None) -> None:
+        if not self._allowed("fmi2SetupExperiment", INSTANTIATED):
+            return
+        if not math.isfinite(start_time):
+            self.error(f"fmi2SetupExperiment: start time {start_time!r} is not finite")
+            return
         self.time = float(start_time)
 
+    def enter_initialization_mode(self) -> None:
+        if self._allowed("fmi2EnterInitializationMode", INSTANTIATED):
+            self.fmi_mode = INITIALIZATION
+
     def exit_initialization_mode(self) -> None:
-        problems = self._guard("parameter check", self.parameter_problems)
+        if not self._allowed("fmi2ExitInitializationMode", INITIALIZATION):
+            return
+        problems = self._guard("parameter check", lambda: self._rule_problems() + self.parameter_problems())
+        if problems is None:
+            self.failed_reason = "the parameter check raised"
+            return
         if problems:
             self.failed_reason = "; ".join(problems)
             for p in problems:
                 self.error(f"non-physical parameter: {p}")
-            return
-        if problems is None:
-            self.failed_reason = "parameter check raised"
-            return
+            return  # still in initialization mode: the host may correct and exit again
+        self.clear_caches()
+        errors = self._errors
         self._guard("initialization", self.initialize)
-        self.initialized = self._status < Fmi2Status.error
-        if not self.initialized:
+        if self._errors == errors:
+            self.fmi_mode = STEPPING
+        else:
             self.failed_reason = "initialization failed"
 
+    def terminate(self) -> None:
+        if self._allowed("fmi2Terminate", INITIALIZATION, STEPPING):
+            self.fmi_mode = TERMINATED
+
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if not self.initialized:
-            reason = self.failed_reason or "no exitInitializationMode"
-            self.error(f"doStep refused: the instance is not initialized ({reason})")
+        if self.fmi_mode != STEPPING:
+            reason = f" ({self.failed_reason})" if self.failed_reason else ""
+            self.error(f"doStep refused: the instance is in {self.fmi_mode}, not stepping{reason}")
             return False
         if not (math.isfinite(step_size) and step_size > 0.0):
             self.error(f"doStep refused: communication step size h = {step_size!r} must be finite and > 0")
             return False
-        if not math.isfinite(current_time):
-            self.error(f"doStep refused: current time {current_time!r} is not finite")
-            return False
-        bad = [f"{n} = {getattr(self, n)!r}" for n in self._real_inputs() if not math.isfinite(getattr(self, n))]
-        if bad:
-            self.error(f"doStep refused at t = {current_time:.9g} s: non-finite input {', '.join(bad)}; "
-                       "state unchanged")
+        if not math.isfinite(current_time) or abs(current_time - self.time) > _TIME_TOLERANCE * max(
+                1.0, abs(current_time)):
+            self.error(f"doStep refused: currentCommunicationPoint = {current_time!r} s does not continue the "
+                       f"last step, which ended at {self.time!r} s")
             return False
         try:
             self.step(current_time, step_size)
@@ -247,77 +333,136 @@ class DriveSlave(Fmi2Slave):
             self.error(f"doStep failed at t = {current_time:.9g} s, h = {step_size:.9g} s: {exc}; state unchanged")
             return False
         self.time = current_time + step_size
+        self._now.clear()
         return True
 
-    def _real_inputs(self) -> list[str]:
-        return self.cached("_cache_real_inputs", lambda: [
-            v.name for v in self.vars.values() if v.causality == Fmi2Causality.input and isinstance(v, Real)])
-
-    def _set(self, vrs: list[int], values: list[Any], kind: type, convert: Callable[[Any], Any]) -> None:
-        for vr, value in zip(vrs, values, strict=True):
-            var = self.vars.get(vr)
-            if not isinstance(var, kind):
-                self.error(f"set: value reference {vr} is not a {kind.__name__} variable")
-                continue
-            name = var.name
-            if var.causality == Fmi2Causality.parameter and self.initialized:
-                if var.variability != Fmi2Variability.tunable:
-                    self.error(f"set: parameter {name} is fixed and cannot change after initialization (ignored)")
-                    continue
-                old = getattr(self, name)
-                setattr(self, name, convert(value))
-                problems = self._guard("parameter check", self.parameter_problems)
-                if problems is None or problems:
-                    setattr(self, name, old)
-                    self.error(f"set: rejected {name} = {value!r}: {'; '.join(problems or [])}; kept {old!r}")
-                    continue
-                self.clear_caches()
-                continue
+    # ------------------------------------------------------------------ FMI calls: values
+    def _tables(self) -> dict[str, dict[int, Callable[[], Any]]]:
+        """Getters and setters by type and value reference (built once, after the declarations)."""
+        getters: dict[str, dict[int, Callable[[], Any]]] = {k: {} for k in _KINDS}
+        setters: dict[str, dict[int, _Setter]] = {k: {} for k in _KINDS}
+        for vr, var in self.vars.items():
+            kind = type(var).__name__
+            getters[kind][vr] = var.getter
+            info = self._meta[var.name]
             if var.causality == Fmi2Causality.output:
-                self.error(f"set: {name} is an output and cannot be set")
-                continue
-            setattr(self, name, convert(value))
-            if var.causality == Fmi2Causality.parameter:
-                self.clear_caches()
+                modes, refusal = frozenset(), "is an output and cannot be set"
+            elif var.causality == Fmi2Causality.parameter and var.variability != Fmi2Variability.tunable:
+                modes, refusal = _BEFORE_STEPPING, "is a fixed parameter and cannot change after initialization"
+            else:
+                modes, refusal = _BEFORE_STEPPING | {STEPPING}, "cannot be set after fmi2Terminate"
+            setters[kind][vr] = _Setter(var.name, modes, info.rule, var.causality == Fmi2Causality.parameter,
+                                        refusal)
+        self._fmi_setters = setters
+        self._fmi_getters = getters
+        return getters
 
-    def set_real(self, vrs: list[int], values: list[float]) -> None:
-        self._set(vrs, values, Real, float)
+    def _get(self, vrs: list[int], kind: str, zero: Any) -> list[Any]:
+        getters = (self._fmi_getters or self._tables())[kind]
+        try:
+            return [getters[vr]() for vr in vrs]
+        except Exception as exc:  # noqa: BLE001
+            bad = [vr for vr in vrs if vr not in getters]
+            if bad:
+                self.error(f"get{kind}: value reference {bad[0]} is not a {kind} variable")
+            else:
+                self.error(f"get{kind} failed: {type(exc).__name__}: {exc}")
+            return [zero] * len(vrs)
 
-    def set_integer(self, vrs: list[int], values: list[int]) -> None:
-        self._set(vrs, values, Integer, int)
-
-    def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
-        self._set(vrs, values, Boolean, bool)
+    def get_real(self, vrs: list[int]) -> list[float]:
+        return self._get(vrs, "Real", 0.0)
 
     def get_integer(self, vrs: list[int]) -> list[int]:
         if len(vrs) == 1 and vrs[0] == STATUS_VR:
             status, self._status = self._status, Fmi2Status.ok
             return [int(status)]
-        return super().get_integer(vrs)
+        return self._get(vrs, "Integer", 0)
+
+    def get_boolean(self, vrs: list[int]) -> list[bool]:
+        return self._get(vrs, "Boolean", False)
+
+    def get_string(self, vrs: list[int]) -> list[str]:
+        return self._get(vrs, "String", "")
+
+    def _set(self, vrs: list[int], values: list[Any], kind: str) -> None:
+        if self._fmi_getters is None:
+            self._tables()
+        table = self._fmi_setters[kind]
+        mode = self.fmi_mode
+        changed: list[tuple[str, Any]] = []
+        parameters = False
+        for vr, value in zip(vrs, values, strict=False):
+            entry = table.get(vr)
+            if entry is None:
+                self.error(f"set{kind}: value reference {vr} is not a {kind} variable")
+                continue
+            name = entry.name
+            if mode not in entry.modes:
+                self.error(f"set{kind}: {name} {entry.refusal} (in {mode}; ignored)")
+                continue
+            if kind != "Boolean" and (entry.rule is not None or kind == "Real"):
+                why = rules.value_problem(value, entry.rule)
+                if why:
+                    self.error(f"set{kind}: refused {name} = {value!r}: {name} {why}; kept {getattr(self, name)!r}")
+                    continue
+            changed.append((name, getattr(self, name)))
+            setattr(self, name, value)
+            parameters = parameters or entry.parameter
+        if not changed:
+            return
+        if parameters:
+            self.clear_caches()
+            if mode == STEPPING:
+                self._check_constraints(kind, changed)
+        else:
+            self._now.clear()
+
+    def _check_constraints(self, kind: str, changed: list[tuple[str, Any]]) -> None:
+        names = {n for n, _ in changed}
+        broken = self._guard("constraint check", lambda: [c for c in self.constraints
+                                                          if names & set(c.names) and not c.check(self)])
+        if broken is None or broken:
+            what = "; ".join(c.text for c in broken or ())
+            set_ = ", ".join(f"{n} = {getattr(self, n)!r}" for n, _ in changed)
+            for name, old in reversed(changed):
+                setattr(self, name, old)
+            self.clear_caches()
+            self.error(f"set{kind}: refused {set_}: {what or 'the constraint check failed'} would not hold; "
+                       f"kept {', '.join(f'{n} = {old!r}' for n, old in changed)}")
+
+    def _rule_problems(self) -> list[str]:
+        limits = {v.name: self._meta[v.name].rule for v in self.vars.values()
+                  if v.causality != Fmi2Causality.output and isinstance(v, (Real, Integer))}
+        return rules.problems(self, limits, self.constraints)
+
+    def set_real(self, vrs: list[int], values: list[float]) -> None:
+        self._set(vrs, values, "Real")
+
+    def set_integer(self, vrs: list[int], values: list[int]) -> None:
+        self._set(vrs, values, "Integer")
+
+    def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
+        self._set(vrs, values, "Boolean")
+
+    def set_string(self, vrs: list[int], values: list[str]) -> None:
+        self._set(vrs, values, "String")
 
     # ------------------------------------------------------------------ FMU state
     def _get_fmu_state(self) -> dict[str, Any]:
-        # Attributes named _cache* are derived data (matrix exponentials, ...), not state.
-        return copy.deepcopy(
-            {k: v for k, v in self.__dict__.items() if k not in _NOT_STATE and not k.startswith("_cache")}
-        )
+        try:
+            return copy.deepcopy({k: v for k, v in self.__dict__.items()
+                                  if k not in _NOT_STATE and not k.startswith(("_cache", "_fmi"))})
+        except Exception as exc:  # noqa: BLE001
+            self.error(f"getFMUstate failed: {type(exc).__name__}: {exc}")
+            return {}
 
     def _set_fmu_state(self, state: dict[str, Any]) -> None:
+        if not isinstance(state, dict) or "fmi_mode" not in state:
+            self.error("setFMUstate: not a state of this FMU (state unchanged)")
+            return
         # Copy again: the host may restore the same saved state several times.
         self.__dict__.update(copy.deepcopy(state))
         self.clear_caches()
-
-    def cached(self, key: str, factory: Callable[[], Any]) -> Any:
-        """Derived data (``key`` starts with ``_cache``), built on first use after a change."""
-        value = self.__dict__.get(key)
-        if value is None:
-            value = self.__dict__[key] = factory()
-        return value
-
-    def clear_caches(self) -> None:
-        """Drop derived data: parameters changed or a state was restored."""
-        for key in [k for k in self.__dict__ if k.startswith("_cache")]:
-            del self.__dict__[key]
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict[str, Any]) -> bytes:
@@ -325,7 +470,12 @@ class DriveSlave(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_from_bytes(state: bytes) -> dict[str, Any]:
-        return pickle.loads(state)  # noqa: S301 - bytes produced by _fmu_state_to_bytes
+        # No exception may reach pythonfmu: bytes that are not a state become a marker that
+        # _set_fmu_state refuses with a log line.
+        try:
+            return pickle.loads(state)  # noqa: S301 - bytes produced by _fmu_state_to_bytes
+        except Exception:  # noqa: BLE001
+            return {"not": "a state"}
 
     # ------------------------------------------------------------------ modelDescription
     def to_xml(self, model_options: dict[str, str] | None = None) -> Element:
@@ -342,10 +492,11 @@ class DriveSlave(Fmi2Slave):
             if info.enumeration is not None:
                 child.tag = "Enumeration"
                 child.set("declaredType", info.enumeration)
-            if info.minimum is not None:
-                child.set("min", f"{info.minimum:.16g}")
-            if info.maximum is not None:
-                child.set("max", f"{info.maximum:.16g}")
+            if isinstance(info.rule, rules.Range):
+                if info.rule.min is not None:
+                    child.set("min", _number(info.rule.min, var))
+                if info.rule.max is not None:
+                    child.set("max", _number(info.rule.max, var))
 
         position = list(root).index(root.find("CoSimulation")) + 1
         used = sorted({m.unit for m in self._meta.values() if m.unit not in (None, "1")})
@@ -371,19 +522,29 @@ class DriveSlave(Fmi2Slave):
         outputs = [v for v in variables if v.causality == Fmi2Causality.output]
         if outputs:
             out_node = SubElement(structure, "Outputs")
-            init_node = Element("InitialUnknowns")
+            init_node = SubElement(structure, "InitialUnknowns")
+            # At initialization the knowns are the inputs and the exact parameters: an output
+            # there depends on the inputs it reads and (over-declared, harmlessly: parameters
+            # are never connected) on every exact parameter.
+            exact = [index[v.name] for v in variables if v.causality == Fmi2Causality.parameter]
             for var in outputs:
-                deps = [str(index[d]) for d in self._meta[var.name].depends_on]
-                # dependencies and dependenciesKind always together and of equal length:
-                # FMI Library (libcosim) crashes on lists that disagree.
-                SubElement(out_node, "Unknown", index=str(index[var.name]), dependencies=" ".join(deps),
-                           dependenciesKind=" ".join("dependent" for _ in deps))
-                # No dependencies attribute: at initialization an output may depend on every
-                # input and exact parameter, which is what an omitted attribute says.
-                SubElement(init_node, "Unknown", index=str(index[var.name]))
-            structure.append(init_node)
+                deps = [index[d] for d in self._meta[var.name].depends_on]
+                _unknown(out_node, index[var.name], deps)
+                _unknown(init_node, index[var.name], sorted(set(deps) | set(exact)))
 
         interface = tostring(root, encoding="unicode").replace(root.get("guid"), "")
         digest = hashlib.sha256(interface.encode()).hexdigest()
         root.set("guid", "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, digest)) + "}")
         return root
+
+
+def _unknown(parent: Element, index: int, deps: Iterable[int]) -> None:
+    # dependencies and dependenciesKind always together and of equal length: FMI Library
+    # (libcosim) crashes on lists that disagree.
+    deps = list(deps)
+    SubElement(parent, "Unknown", index=str(index), dependencies=" ".join(map(str, deps)),
+               dependenciesKind=" ".join("dependent" for _ in deps))
+
+
+def _number(value: float, var: Any) -> str:
+    return str(int(value)) if isinstance(var, Integer) else f"{value:.16g}"

@@ -35,6 +35,7 @@ class DrivePlant(DriveSlave):
 
     description = "Two-mass DC drive: DC motor, elastic shaft with backlash 2*delta, Coulomb friction on the load"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
+    constraints = physics.CONSTRAINTS
     enumerations = (
         Enumeration("ShaftModel", "Shaft torque model", (
             ("dead_zone", "Dead zone of eq. (2), exact"),
@@ -47,8 +48,7 @@ class DrivePlant(DriveSlave):
     )
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self.add_parameters(_PARAMETERS, physics.DriveParameters(),
-                            minimum={n: 0.0 for n in ("delta", "alpha", "d_shaft", "d_load")})
+        self.add_parameters(_PARAMETERS, physics.DriveParameters(), limits=physics.LIMITS)
         self.add("shaft_model", physics.DEAD_ZONE, causality="parameter", enumeration="ShaftModel",
                  description="Shaft torque model: 1 dead zone (eq. 2), 2 smooth tanh (eq. 7)")
         self.add("friction_model", physics.COULOMB, causality="parameter", enumeration="FrictionModel",
@@ -97,11 +97,7 @@ class DrivePlant(DriveSlave):
         """The parameters as currently set."""
         return self.parameters_as(physics.DriveParameters)
 
-    def parameter_problems(self) -> list[str]:
-        return physics.parameter_problems(self.params())
-
     def initialize(self) -> None:
-        self.clear_caches()  # parameters were set during initialization mode
         y0 = np.array([self.q1_0, self.omega1_0, self.q2_0, self.omega2_0], dtype=float)
         self.state = self._integrator().initial_state(y0, self.u_a, self.M_load)
 

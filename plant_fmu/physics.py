@@ -16,11 +16,11 @@ smooth form (eqs. 7 and 8).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
-from fmu_common import rig
+from fmu_common import rig, rules
 
 DEAD_ZONE, SMOOTH_SHAFT = 1, 2
 COULOMB, SMOOTH_FRICTION = 1, 2
@@ -87,26 +87,24 @@ class DriveParameters:
         return self.shaft_model == DEAD_ZONE and self.friction_model == COULOMB
 
 
-_POSITIVE = ("J1", "J2", "C", "km", "ke", "R", "ka", "u_max", "a", "b")
-_NON_NEGATIVE = ("delta", "alpha", "d_shaft", "d_load")
+#: The rules of each parameter (checked by :func:`parameter_problems` and, in the FMU, at every set).
+LIMITS: dict[str, rules.Range | frozenset[int]] = {
+    **{n: rules.POSITIVE for n in ("J1", "J2", "C", "km", "ke", "R", "ka", "u_max", "a", "b")},
+    **{n: rules.NON_NEGATIVE for n in ("delta", "alpha", "d_shaft", "d_load")},
+    "shaft_model": frozenset({DEAD_ZONE, SMOOTH_SHAFT}),
+    "friction_model": frozenset({COULOMB, SMOOTH_FRICTION}),
+}
+#: The smooth dead zone C·[x2 − δ·tanh(a·x2)] has slope C·(1 − a·δ) at x2 = 0: with a·δ >= 1 the
+#: "spring" pushes the twist away from zero (three equilibria instead of a gap).
+CONSTRAINTS = (
+    rules.Constraint(("shaft_model", "a", "delta"), "a*delta < 1 with the smooth shaft",
+                     lambda p: p.shaft_model != SMOOTH_SHAFT or p.a * p.delta < 1.0),
+)
 
 
 def parameter_problems(p: DriveParameters) -> list[str]:
     """Return one message per non-physical parameter of ``p`` (empty if all are valid)."""
-    problems = []
-    for f in fields(p):
-        value = getattr(p, f.name)
-        if isinstance(value, float) and not math.isfinite(value):
-            problems.append(f"{f.name} = {value!r} must be finite")
-        elif f.name in _POSITIVE and not value > 0:
-            problems.append(f"{f.name} = {value!r} must be > 0")
-        elif f.name in _NON_NEGATIVE and not value >= 0:
-            problems.append(f"{f.name} = {value!r} must be >= 0")
-    if p.shaft_model not in (DEAD_ZONE, SMOOTH_SHAFT):
-        problems.append(f"shaft_model = {p.shaft_model!r} must be 1 (dead zone) or 2 (smooth)")
-    if p.friction_model not in (COULOMB, SMOOTH_FRICTION):
-        problems.append(f"friction_model = {p.friction_model!r} must be 1 (Coulomb) or 2 (smooth)")
-    return problems
+    return rules.problems(p, LIMITS, CONSTRAINTS)
 
 
 def motor_voltage(u_a: float, p: DriveParameters) -> float:

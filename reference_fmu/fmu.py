@@ -37,7 +37,7 @@ class ReferenceGenerator(DriveSlave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self.add_parameters(_PARAMETERS, reference.ReferenceParameters(), variability="tunable")
+        self.add_parameters(_PARAMETERS, reference.ReferenceParameters(), variability="tunable", limits=reference.LIMITS)
         for name, unit, text, index in _OUTPUTS:
             self.add(name, causality="output", unit=unit, description=f"{text} [{unit}]", depends_on=(),
                      getter=lambda i=index: reference.reference_signals(self.time, self.params())[i])
@@ -47,9 +47,6 @@ class ReferenceGenerator(DriveSlave):
     def params(self) -> reference.ReferenceParameters:
         """The parameters as currently set."""
         return self.parameters_as(reference.ReferenceParameters)
-
-    def parameter_problems(self) -> list[str]:
-        return reference.reference_problems(self.params())
 
     def step(self, t: float, h: float) -> None:
         """Stateless: the communication time is the only thing that advances."""

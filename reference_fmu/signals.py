@@ -9,7 +9,9 @@ from ``t_load`` on (``load_period = 0``: a single step at ``t_load``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+
+from fmu_common import rules
 
 
 @dataclass(frozen=True)
@@ -25,15 +27,16 @@ class ReferenceParameters:
     load_period: float = 0.0  # s, 0: a single step
 
 
+#: The rules of each parameter (checked by :func:`reference_problems` and, in the FMU, at every set).
+LIMITS: dict[str, rules.Range] = {
+    "y0": rules.ANY, "amplitude": rules.ANY, "period": rules.POSITIVE, "t_ref": rules.ANY,
+    "M_step": rules.ANY, "t_load": rules.ANY, "load_period": rules.NON_NEGATIVE,
+}
+
+
 def reference_problems(p: ReferenceParameters) -> list[str]:
     """One message per invalid parameter."""
-    problems = [f"{f.name} = {getattr(p, f.name)!r} must be finite" for f in fields(p)
-                if not math.isfinite(getattr(p, f.name))]
-    if p.period <= 0:
-        problems.append(f"period = {p.period!r} must be > 0")
-    if p.load_period < 0:
-        problems.append(f"load_period = {p.load_period!r} must be >= 0")
-    return problems
+    return rules.problems(p, LIMITS)
 
 
 def reference_signals(t: float, p: ReferenceParameters) -> tuple[float, float, float, float]:

@@ -1,4 +1,4 @@
-"""A small fixed-step co-simulation master on fmpy's ``FMU2Slave`` API.
+"""A small fixed-step co-simulation master over FMI 2.0 Co-Simulation FMUs (loaded with FMPy).
 
 Per communication step ``[t_k, t_k + h]``:
 
@@ -21,31 +21,51 @@ Per communication step ``[t_k, t_k + h]``:
   t_k)`` (a step size that varies by an ulp), when h is a whole number of nanoseconds;
   Gauss-Seidel uses ``t_k = k * h`` and ``doStep(t_k, h)``, and so does Jacobi with
   ``Master.jacobi_time_grid = "kh"`` (the fmu-manipulation-toolbox container's time).
+* **delays** (either ordering): a connection into an input listed in ``delays`` delivers the
+  value its source had N steps earlier (N extra steps of transport delay, as a rig's
+  computation delay or a slower host adds; the first N steps get the initialization value).
 
-Get and set calls are batched per FMU and per evaluation level; a cycle through direct
-feedthrough is an algebraic loop and is refused.
+Speed: the per-step work is a precompiled list of FMI calls through ctypes with prebuilt
+argument arrays (one get and one set per FMU, type and evaluation level; recorded signals
+ride on those gets where their values are final), values copied between arrays, and the
+recording written into a preallocated array. A cycle through direct feedthrough is an
+algebraic loop and is refused. Errors carry the FMU's own log lines.
 """
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import math
 import shutil
-from collections import defaultdict
+from collections import defaultdict, deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave, fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference, fmi2Warning
+from fmpy.fmi2 import (
+    FMU2Slave,
+    defaultCallbacks,
+    fmi2Boolean,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2Component,
+    fmi2Integer,
+    fmi2Real,
+    fmi2ValueReference,
+)
 
 from .paths import EXTRACT_DIR, FMU_DIR
 from .results import RunResult
 
-# FMI type -> ctypes element type and the suffix of fmi2Get*/fmi2Set*
+# FMI type of a variable -> ctypes element type and the suffix of fmi2Get*/fmi2Set*
 _CTYPES = {"Real": (fmi2Real, "Real"), "Integer": (fmi2Integer, "Integer"), "Enumeration": (fmi2Integer, "Integer"),
            "Boolean": (fmi2Boolean, "Boolean")}
+_WARNING = 1  # fmi2Warning: worse than this is a failure
+_LOG_LINES = 8  # FMU log lines kept per component for the error messages
 
 
 class MasterError(RuntimeError):
@@ -61,6 +81,8 @@ class Component:
     fmu: FMU2Slave
     variables: dict[str, Any]  # name -> fmpy ModelVariable
     feedthrough: dict[str, set[str]]  # output -> inputs it reads directly
+    log: deque  # the FMU's last log lines (status, text)
+    c: Any = None  # the fmi2Component while instantiated
 
 
 def extracted(path: Path) -> str:
@@ -82,7 +104,7 @@ def _split(ref: str) -> tuple[str, str]:
 
 
 class Master:
-    """Fixed-step master over named FMU instances.
+    """Fixed-step master over named FMU instances; a master can run many times (the FMUs stay loaded).
 
     Parameters
     ----------
@@ -96,6 +118,8 @@ class Master:
         ``"gauss-seidel"`` or ``"jacobi"``.
     fmu_dir : Path
         Where the FMUs are.
+    delays : dict, optional
+        ``"plant.u_a" -> N``: N >= 0 extra steps of delay on the connection into that input.
 
     Attributes
     ----------
@@ -109,11 +133,12 @@ class Master:
 
     def __init__(self, components: dict[str, str], connections: list[tuple[str, str]],
                  parameters: dict[str, Any] | None = None, ordering: str = "gauss-seidel",
-                 fmu_dir: Path = FMU_DIR) -> None:
+                 fmu_dir: Path = FMU_DIR, delays: dict[str, int] | None = None) -> None:
         if ordering not in ("gauss-seidel", "jacobi"):
             raise MasterError(f"unknown ordering '{ordering}' (gauss-seidel or jacobi)")
         self.ordering = ordering
         self.components: dict[str, Component] = {}
+        self._callbacks = self._make_callbacks()
         for name, model in components.items():
             path = Path(fmu_dir) / f"{model}.fmu"
             if not path.exists():
@@ -126,7 +151,8 @@ class Master:
                     feed[u.variable.name] = {v.name for v in md.modelVariables if v.causality == "input"}
             fmu = FMU2Slave(guid=md.guid, unzipDirectory=extracted(path),
                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-            self.components[name] = Component(name, path, fmu, variables, feed)
+            self.components[name] = Component(name, path, fmu, variables, feed, deque(maxlen=_LOG_LINES))
+        self._by_instance = {name.encode(): comp for name, comp in self.components.items()}
         self.connections = [(self._check(src, "output"), self._check(dst, "input")) for src, dst in connections]
         seen = defaultdict(list)
         for src, dst in self.connections:
@@ -137,9 +163,16 @@ class Master:
         self.parameters = dict(parameters or {})
         for ref in self.parameters:
             self._check(ref, None)
+        self.delays: dict[tuple[str, str], int] = {}
+        for ref, n in (delays or {}).items():
+            dst = self._check(ref, "input")
+            if dst not in seen:
+                raise MasterError(f"delay on {ref}, which is not connected")
+            if int(n) != n or n < 0:
+                raise MasterError(f"delay of {ref} must be a whole number of steps >= 0, got {n!r}")
+            self.delays[dst] = int(n)
         self._source = {dst: src for src, dst in self.connections}
         self._plan = self._evaluation_plan()
-        self._batch_cache: dict[tuple, list] = {}
 
     # ------------------------------------------------------------------ wiring
     def _check(self, ref: str, causality: str | None) -> tuple[str, str]:
@@ -153,7 +186,7 @@ class Master:
             raise MasterError(f"'{ref}' is a {variables[var].causality}, not an {causality}")
         return comp, var
 
-    def _evaluation_plan(self) -> list[tuple[str, list[tuple[str, str]], list[str]]]:
+    def _evaluation_plan(self) -> list[tuple[str, list[str], list[str]]]:
         """Levels of (component, inputs to set, outputs to read), from the declared dependencies."""
         source = self._source
         needed = {src for src, _ in self.connections}
@@ -191,47 +224,58 @@ class Master:
         steps += [(comp, vars_, []) for comp, vars_ in by_comp.items()]
         return steps
 
-    # ------------------------------------------------------------------ values
-    def _batches(self, comp: Component, names: tuple[str, ...], setter: bool) -> list:
-        """ctypes arrays per variable type for one fixed list of variables, built once."""
-        key = (comp.name, names, setter)
-        if key not in self._batch_cache:
-            groups: dict[str, list[int]] = defaultdict(list)
-            for k, n in enumerate(names):
-                groups[comp.variables[n].type].append(k)
-            batches = []
-            for vtype, idx in groups.items():
-                ctype, prefix = _CTYPES[vtype]
-                function = comp.fmu._functions[f"fmi2{'Set' if setter else 'Get'}{prefix}"]
-                vrs = (fmi2ValueReference * len(idx))(*[comp.variables[names[k]].valueReference for k in idx])
-                batches.append((function, vrs, len(idx), (ctype * len(idx))(), idx, vtype))
-            self._batch_cache[key] = batches
-        return self._batch_cache[key]
+    # ------------------------------------------------------------------ FMU log
+    def _make_callbacks(self) -> fmi2CallbackFunctions:
+        def logger(_env, instance, status, _category, message):
+            comp = self._by_instance.get(instance)
+            if comp is not None and message is not None:
+                comp.log.append((status, message.decode(errors="replace").replace("%%", "%")))
 
-    def _get(self, comp: Component, names: list[str]) -> list[Any]:
-        out: list[Any] = [None] * len(names)
-        for function, vrs, n, buffer, idx, vtype in self._batches(comp, tuple(names), False):
-            status = function(comp.fmu.component, vrs, n, buffer)
-            if status > fmi2Warning:
-                raise MasterError(f"{comp.name}: fmi2Get{vtype} failed with status {status}")
-            for k, v in zip(idx, buffer, strict=True):
-                out[k] = bool(v) if vtype == "Boolean" else v
-        return out
+        callbacks = fmi2CallbackFunctions()
+        self._logger = fmi2CallbackLoggerTYPE(logger)  # kept on the master: the FMUs call it until freed
+        callbacks.logger = self._logger
+        callbacks.allocateMemory = defaultCallbacks.allocateMemory
+        callbacks.freeMemory = defaultCallbacks.freeMemory
+        return callbacks
 
-    def _set(self, comp: Component, names: list[str], values: list[Any]) -> None:
-        for function, vrs, n, buffer, idx, vtype in self._batches(comp, tuple(names), True):
-            for j, k in enumerate(idx):
-                buffer[j] = values[k]
-            status = function(comp.fmu.component, vrs, n, buffer)
-            if status > fmi2Warning:
-                raise MasterError(f"{comp.name}: fmi2Set{vtype} {[names[k] for k in idx]} failed with status {status}")
+    def _failure(self, comp: Component, what: str) -> MasterError:
+        lines = [text for status, text in comp.log if status >= 2]
+        detail = (": " + " | ".join(lines[-3:])) if lines else ""
+        return MasterError(f"{comp.name} ({comp.path.name}): {what}{detail}")
+
+    # ------------------------------------------------------------------ calls
+    def _function(self, comp: Component, name: str, argtypes: list) -> Callable[..., int]:
+        f = getattr(comp.fmu.dll, name)
+        f.argtypes, f.restype = argtypes, ctypes.c_int
+        return f
+
+    def _batch(self, comp: Component, names: list[str], setter: bool) -> list[tuple]:
+        """Per variable type: (function, vrs array, count, value array, positions in ``names``)."""
+        groups: dict[str, list[int]] = defaultdict(list)
+        for k, n in enumerate(names):
+            groups[_CTYPES[comp.variables[n].type][1]].append(k)
+        batches = []
+        for suffix, idx in groups.items():
+            ctype = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}[suffix]
+            pointer = ctypes.POINTER(ctype)
+            f = self._function(comp, f"fmi2{'Set' if setter else 'Get'}{suffix}",
+                               [fmi2Component, ctypes.POINTER(fmi2ValueReference), ctypes.c_size_t, pointer])
+            vrs = (fmi2ValueReference * len(idx))(*[comp.variables[names[k]].valueReference for k in idx])
+            batches.append((f, vrs, len(idx), (ctype * len(idx))(), idx, suffix))
+        return batches
+
+    def _call(self, comp: Component, what: str, status: int) -> None:
+        if status > _WARNING:
+            raise self._failure(comp, f"{what} failed with status {status}")
 
     # ------------------------------------------------------------------ run
     def run(self, stop_time: float, step: float = 1e-3, record: list[str] | None = None,
-            output_interval: float | None = None, divergence_limit: float = 1e6) -> RunResult:
+            output_interval: float | None = None, divergence_limit: float = 1e6,
+            parameters: dict[str, Any] | None = None) -> RunResult:
         """Simulate from 0 to ``stop_time`` with communication step ``step`` and record signals.
 
-        A non-finite or huge (> ``divergence_limit``) recorded value ends the run cleanly;
+        ``parameters`` (default: the master's) are the start values of this run. A
+        non-finite or huge (> ``divergence_limit``) recorded value ends the run cleanly;
         ``RunResult.stopped`` then says when and why.
         """
         if not (math.isfinite(step) and step > 0):
@@ -243,118 +287,233 @@ class Master:
             raise MasterError(f"stop time {stop_time} is not a multiple of the step {step}")
         stride = 1 if output_interval is None else max(1, round(output_interval / step))
         record = list(record or [])
+        params = self.parameters if parameters is None else dict(parameters)
+        for ref in params:
+            self._check(ref, None)
         rec_refs = [self._check(r, None) for r in record]
-        rec_by_comp: dict[str, list[str]] = defaultdict(list)
-        for comp, var in rec_refs:
-            rec_by_comp[comp].append(var)
-
         for comp in self.components.values():
-            comp.fmu.instantiate(loggingOn=False)
+            comp.log.clear()
+        instantiated = []
         try:
-            return self._simulate(n_steps, step, stride, record, rec_refs, rec_by_comp, divergence_limit)
-        finally:
             for comp in self.components.values():
-                try:
-                    comp.fmu.terminate()
-                finally:
-                    comp.fmu.freeInstance()
+                comp.fmu.instantiate(callbacks=self._callbacks, loggingOn=False)
+                comp.c = comp.fmu.component
+                instantiated.append(comp)
+            return self._simulate(n_steps, step, stride, record, rec_refs, divergence_limit, params)
+        finally:
+            for comp in instantiated:  # the libraries stay loaded for the next run
+                self._function(comp, "fmi2Terminate", [fmi2Component])(comp.c)
+                free = comp.fmu.dll.fmi2FreeInstance
+                free.argtypes, free.restype = [fmi2Component], None
+                free(comp.c)
+                comp.c = None
 
-    def _initialize(self) -> dict[tuple[str, str], Any]:
+    def close(self) -> None:
+        """Unload the FMUs' libraries (the master cannot run afterwards)."""
+        for comp in self.components.values():
+            comp.fmu.freeLibrary()
+        self.components = {}
+
+    def __enter__(self) -> Master:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _initialize(self, params: dict[str, Any], step_ops: list, values: dict) -> None:
         by_comp: dict[str, tuple[list, list]] = defaultdict(lambda: ([], []))
-        for ref, value in self.parameters.items():
+        for ref, value in params.items():
             comp, var = _split(ref)
             by_comp[comp][0].append(var)
             by_comp[comp][1].append(value)
         for comp in self.components.values():
-            comp.fmu.setupExperiment(startTime=0.0)
-            comp.fmu.enterInitializationMode()
+            setup = self._function(comp, "fmi2SetupExperiment",
+                                   [fmi2Component, ctypes.c_int, ctypes.c_double, ctypes.c_double, ctypes.c_int,
+                                    ctypes.c_double])
+            self._call(comp, "fmi2SetupExperiment", setup(comp.c, 0, 0.0, 0.0, 0, 0.0))
+            enter = self._function(comp, "fmi2EnterInitializationMode", [fmi2Component])
+            self._call(comp, "fmi2EnterInitializationMode", enter(comp.c))
             if comp.name in by_comp:
-                try:
-                    self._set(comp, *by_comp[comp.name])
-                except Exception as exc:
-                    raise MasterError(f"{comp.name}: setting {by_comp[comp.name][0]} failed: {exc}") from exc
-        values: dict[tuple[str, str], Any] = {}
-        # Initial values of the connected inputs, in the same order as a step.
-        self._evaluate(values)
+                names, vals = by_comp[comp.name]
+                for f, vrs, n, buf, idx, _suffix in self._batch(comp, names, True):
+                    for j, k in enumerate(idx):
+                        buf[j] = vals[k]
+                    self._call(comp, f"setting {[names[k] for k in idx]}", f(comp.c, vrs, n, buf))
+        # Initial values of the connected inputs, in the same order as a Gauss-Seidel step.
+        for op in step_ops:
+            op()
         for comp in self.components.values():
-            try:
-                comp.fmu.exitInitializationMode()
-            except Exception as exc:
-                raise MasterError(f"{comp.name} ({comp.path.name}) refused its parameters: {exc}") from exc
-        return values
+            leave = self._function(comp, "fmi2ExitInitializationMode", [fmi2Component])
+            status = leave(comp.c)
+            if status > _WARNING:
+                raise self._failure(comp, "refused its parameters at fmi2ExitInitializationMode")
 
-    def _jacobi_read(self, values: dict[tuple[str, str], Any]) -> None:
-        """Jacobi, first half: every connected output, with the inputs the FMUs hold."""
-        gets: dict[str, list[str]] = defaultdict(list)
-        for name, _sets, outs in self._plan:
-            gets[name] += outs
-        for name, outs in gets.items():
-            for var, v in zip(outs, self._get(self.components[name], outs), strict=True):
-                values[(name, var)] = v
-
-    def _jacobi_write(self, values: dict[tuple[str, str], Any]) -> None:
-        """Jacobi, second half: every connected input, from the outputs just read."""
-        source = self._source
-        for name, sets, _ in self._plan:
-            if sets:
-                self._set(self.components[name], sets, [values[source[(name, s)]] for s in sets])
-
-    def _evaluate(self, values: dict[tuple[str, str], Any]) -> None:
-        """Gauss-Seidel: inputs and outputs level by level, in dependency order."""
-        source = self._source
+    def _simulate(self, n_steps, step, stride, record, rec_refs, limit, params) -> RunResult:
         comps = self.components
-        for name, sets, outs in self._plan:
-            if sets:
-                self._set(comps[name], sets, [values[source[(name, s)]] for s in sets])
-            if outs:
-                for var, v in zip(outs, self._get(comps[name], outs), strict=True):
-                    values[(name, var)] = v
-
-    def _simulate(self, n_steps, step, stride, record, rec_refs, rec_by_comp, limit) -> RunResult:
-        values = self._initialize()
-        times, rows = [], []
-        stopped = None
-        comps = list(self.components.values())
         jacobi = self.ordering == "jacobi"
-        # Jacobi keeps libcosim's time arithmetic: integer nanoseconds, t_k = k * h_ns / 1e9 and a
-        # doStep size of t_{k+1} - t_k (which varies by an ulp), when h is a whole number of ns
-        # (jacobi_time_grid "ns"); "kh" is t_k = k * h, doStep(t_k, h), as Gauss-Seidel.
+        # Values: each read lands in a ctypes array; a set copies from there (a delayed one
+        # through a ring of the last N + 1 values).
+        gs_ops: list[Callable[[], None]] = []
+        cell: dict[tuple[str, str], tuple[Any, int]] = {}  # (comp, var) -> (buffer, index) of its last read
+
+        def getter(comp: Component, names: list[str]) -> Callable[[], None]:
+            batches = self._batch(comp, names, False)
+            for _f, _vrs, _n, buf, idx, _s in batches:
+                for j, k in enumerate(idx):
+                    cell[(comp.name, names[k])] = (buf, j)
+            c = comp.c
+            calls = [(f, vrs, n, buf, s) for f, vrs, n, buf, _idx, s in batches]
+
+            def get() -> None:
+                for f, vrs, n, buf, s in calls:
+                    if f(c, vrs, n, buf) > _WARNING:
+                        raise self._failure(comp, f"fmi2Get{s} {names}")
+            return get
+
+        rings: dict[tuple[str, str], deque] = {}
+
+        def setter(comp: Component, names: list[str]) -> Callable[[], None]:
+            batches = self._batch(comp, names, True)
+            c = comp.c
+            plans = []
+            for f, vrs, n, buf, idx, s in batches:
+                copies = []
+                for j, k in enumerate(idx):
+                    dst = (comp.name, names[k])
+                    src_buf, src_i = cell[self._source[dst]]
+                    delay = self.delays.get(dst, 0)
+                    if delay:
+                        rings[dst] = ring = deque(maxlen=delay + 1)
+                        copies.append((j, src_buf, src_i, ring))
+                    else:
+                        copies.append((j, src_buf, src_i, None))
+                plans.append((f, vrs, n, buf, s, copies))
+
+            def set_() -> None:
+                for f, vrs, n, buf, s, copies in plans:
+                    for j, src_buf, src_i, ring in copies:
+                        if ring is None:
+                            buf[j] = src_buf[src_i]
+                        else:
+                            ring.append(src_buf[src_i])
+                            buf[j] = ring[0]
+                    if f(c, vrs, n, buf) > _WARNING:
+                        raise self._failure(comp, f"fmi2Set{s} {names}")
+            return set_
+
+        # Recorded signals ride on the plan's reads where their value there is final for t_k.
+        late_inputs = {comp: set(sets) for comp, sets, gets in self._plan if not gets}
+        set_after: dict[tuple[str, int], set[str]] = {}
+        last_read: dict[str, int] = {}
+        for i, (comp, _sets, gets) in enumerate(self._plan):
+            if gets:
+                last_read[comp] = i
+        for i, (comp, _sets, _gets) in enumerate(self._plan):
+            later = {s for c, sets, _ in self._plan[i + 1:] if c == comp for s in sets}
+            set_after[(comp, i)] = later | late_inputs.get(comp, set())
+        extra_now: dict[int, list[str]] = defaultdict(list)  # plan index -> recorded outputs read with it
+        extra_end: dict[str, list[str]] = defaultdict(list)  # comp -> recorded, read after the plan
+        connected_reads = {(c, v) for c, _s, gets in self._plan for v in gets}
+        for comp, var in dict.fromkeys(rec_refs):
+            if (comp, var) in connected_reads:
+                continue
+            i = last_read.get(comp)
+            deps = comps[comp].feedthrough.get(var)
+            if not jacobi and i is not None and deps is not None and not deps & set_after[(comp, i)]:
+                extra_now[i].append(var)
+            else:
+                extra_end[comp].append(var)
+
+        jacobi_gets: list[Callable[[], None]] = []
+        if jacobi:  # every read at once, the recorded signals with them
+            names_by_comp: dict[str, list[str]] = defaultdict(list)
+            for comp, _sets, gets in self._plan:
+                names_by_comp[comp] += gets
+            for comp, names in extra_end.items():
+                names_by_comp[comp] += names
+            jacobi_gets = [getter(comps[c], names) for c, names in names_by_comp.items() if names]
+        else:
+            for i, (comp, sets, gets) in enumerate(self._plan):
+                if sets:
+                    gs_ops.append(setter(comps[comp], sets))
+                names = gets + extra_now.get(i, [])
+                if names:
+                    gs_ops.append(getter(comps[comp], names))
+            gs_ops += [getter(comps[comp], names) for comp, names in extra_end.items()]
+        jacobi_sets = [setter(comps[c], sets) for c, sets, _ in self._plan if sets] if jacobi else []
+        sources = [cell[r] for r in rec_refs]  # where each recorded value is read, every step
+        # Gauss-Seidel's initialization order for the connected inputs, also under Jacobi
+        init_ops = gs_ops if not jacobi else self._init_ops(getter, setter)
+        # Rings start full of the initialization value (filled below, after the initialization's reads).
+        self._initialize(params, init_ops, cell)
+        for dst, ring in rings.items():
+            src_buf, src_i = cell[self._source[dst]]
+            ring.clear()
+            ring.extend([src_buf[src_i]] * (ring.maxlen - 1))
+
+        do_steps = []
+        for comp in comps.values():
+            f = self._function(comp, "fmi2DoStep", [fmi2Component, ctypes.c_double, ctypes.c_double, ctypes.c_int])
+            do_steps.append((f, comp.c, comp))
+        n_rows = n_steps // stride + 1 + (1 if n_steps % stride else 0)
+        rows = np.empty((n_rows, len(record)))
+        times = np.empty(n_rows)
         if self.jacobi_time_grid not in ("ns", "kh"):
             raise MasterError(f"jacobi_time_grid must be 'ns' or 'kh', got {self.jacobi_time_grid!r}")
+        # Jacobi keeps libcosim's time arithmetic: integer nanoseconds, t_k = k * h_ns / 1e9 and a
+        # doStep size of t_{k+1} - t_k (which varies by an ulp), when h is a whole number of ns.
         step_ns = round(step * 1e9)
-        ns_grid = (jacobi and self.jacobi_time_grid == "ns" and step_ns >= 1
-                   and abs(step * 1e9 - step_ns) < 1e-3)
-        for k in range(n_steps + 1):
-            t = (k * step_ns) / 1e9 if ns_grid else k * step
-            h = ((k + 1) * step_ns) / 1e9 - t if ns_grid else step
-            # at k = 0 too: the states are only final after exitInitializationMode
-            if jacobi:
-                self._jacobi_read(values)  # the inputs are set after recording, as libcosim does
-            else:
-                self._evaluate(values)
-            if k % stride == 0 or k == n_steps:
-                got: dict[tuple[str, str], Any] = {}
-                for name, vars_ in rec_by_comp.items():
-                    for var, v in zip(vars_, self._get(self.components[name], vars_), strict=True):
-                        got[(name, var)] = v
-                row = [float(got[r]) for r in rec_refs]
-                times.append(t)
-                rows.append(row)
-                bad = [record[i] for i, v in enumerate(row) if not (math.isfinite(v) and abs(v) <= limit)]
-                if bad:
-                    stopped = f"diverged at t = {t:.3f} s: {', '.join(bad)} non-finite or beyond {limit:g}"
+        ns_grid = (jacobi and self.jacobi_time_grid == "ns" and step_ns >= 1 and abs(step * 1e9 - step_ns) < 1e-3)
+        evaluate = jacobi_gets if jacobi else gs_ops
+        stopped = None
+        row = 0
+        check_every = 256  # rows checked for divergence at once
+        try:
+            for k in range(n_steps + 1):
+                t = (k * step_ns) / 1e9 if ns_grid else k * step
+                for op in evaluate:
+                    op()
+                if k % stride == 0 or k == n_steps:
+                    times[row] = t
+                    rows[row] = [buf[i] for buf, i in sources]
+                    row += 1
+                    if row % check_every == 0:
+                        stopped, row = self._diverged(times, rows, row, check_every, record, limit)
+                        if stopped:
+                            break
+                if k == n_steps:
                     break
-            if k == n_steps:
-                break
-            if jacobi:
-                self._jacobi_write(values)
-            for comp in comps:
-                try:
-                    comp.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-                except Exception as exc:
-                    stopped = f"{comp.name} failed at t = {t:.3f} s: {exc}"
-                    break
-            if stopped:
-                break
-        data = np.array(rows, dtype=float).reshape(len(rows), len(record))
-        return RunResult(np.array(times), {r: data[:, i] for i, r in enumerate(record)}, stopped)
+                for op in jacobi_sets:
+                    op()
+                h = ((k + 1) * step_ns) / 1e9 - t if ns_grid else step
+                for f, c, comp in do_steps:
+                    if f(c, t, h, 1) > _WARNING:
+                        raise self._failure(comp, f"doStep failed at t = {t:.3f} s")
+        except MasterError as exc:  # an FMU refused: the run ends here, with what it recorded
+            stopped = str(exc)
+        diverged, row = self._diverged(times, rows, row, row % check_every or check_every, record, limit)
+        return RunResult(times[:row].copy(), {r: rows[:row, i].copy() for i, r in enumerate(record)},
+                         diverged or stopped)
+
+    def _init_ops(self, getter, setter) -> list[Callable[[], None]]:
+        """Under Jacobi: a Gauss-Seidel pass for the initialization, into the same value cells."""
+        ops = []
+        for comp, sets, gets in self._plan:
+            if sets:
+                ops.append(setter(self.components[comp], sets))
+            if gets:
+                ops.append(getter(self.components[comp], gets))
+        return ops
+
+    @staticmethod
+    def _diverged(times, rows, row, window, record, limit) -> tuple[str | None, int]:
+        """Find the first recorded row in the last ``window`` with a non-finite or huge value."""
+        start = max(0, row - window)
+        chunk = rows[start:row]
+        bad = ~(np.isfinite(chunk) & (np.abs(chunk) <= limit))
+        if not bad.any():
+            return None, row
+        first = int(np.argmax(bad.any(axis=1)))
+        names = [record[i] for i in np.nonzero(bad[first])[0]]
+        at = start + first
+        return f"diverged at t = {times[at]:.3f} s: {', '.join(names)} non-finite or beyond {limit:g}", at + 1

@@ -81,17 +81,22 @@ def test_backstepping_output_is_limited(fmus):
     inst.free()
 
 
-@pytest.mark.parametrize("name,value,needle", [("a", 40.0, "a*theta1_max"), ("c1", 0.0, "c1"),
-                                               ("J2", -1.0, "J2"), ("theta1_0", 0.05, "theta1_0")])
-
-
-def test_backstepping_bad_parameters(fmus, name, value, needle):
+@pytest.mark.parametrize("name,value,needle,when", [
+    ("c1", 0.0, "c1", "set"), ("J2", -1.0, "J2", "set"), ("variant", 2, "variant", "set"),
+    ("a", 40.0, "a*theta1_max", "exit"), ("theta1_0", 0.05, "theta1_0", "exit")])
+def test_backstepping_bad_parameters(fmus, name, value, needle, when):
+    """A value outside its own range is refused at the set; one breaking a constraint at exitInitializationMode."""
     inst = Instance(fmus["BacksteppingController"])
     inst.fmu.setupExperiment(startTime=0.0)
     inst.fmu.enterInitializationMode()
-    inst.set(name, value)
-    with pytest.raises(Exception, match="status 3"):
+    if when == "set":
+        with pytest.raises(Exception, match="status 3"):
+            inst.set(name, value)
         inst.fmu.exitInitializationMode()
+    else:
+        inst.set(name, value)
+        with pytest.raises(Exception, match="status 3"):
+            inst.fmu.exitInitializationMode()
     assert any(needle in m for m in inst.errors()), inst.log
     inst.fmu.freeInstance()
 
@@ -108,10 +113,11 @@ def test_backstepping_tunable_gain_rejected_when_invalid(fmus):
 
 def test_backstepping_non_finite_input(fmus):
     inst = _abc(fmus)
-    inst.set("x2", float("nan"))
     with pytest.raises(Exception, match="status 3"):
-        inst.fmu.doStep(0.0, 1e-3)
+        inst.set("x2", float("nan"))
     assert any("x2" in m for m in inst.errors())
+    assert inst.get("x2") == [X[1]]
+    inst.fmu.doStep(0.0, 1e-3)
     inst.free()
 
 

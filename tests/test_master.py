@@ -65,7 +65,7 @@ def test_wiring_errors_are_clear(fmus):
 
 def test_bad_parameter_ends_with_a_clear_message(fmus):
     scenario = SCENARIOS["paper"].shortened(0.1)
-    with pytest.raises(MasterError, match="plant.*refused"):
+    with pytest.raises(MasterError, match=r"plant.*refused J1 = -1\.0: J1 must be > 0"):
         _master(scenario, scenario.variant_parameters("", {"plant.J1": -1.0})).run(0.1, 1e-3, record=["plant.omega1"])
 
 

@@ -138,18 +138,37 @@ def test_state_round_trip_is_bit_identical(plant):
 
 @pytest.mark.parametrize("name,value", [("J1", 0.0), ("J2", -1e-3), ("C", 0.0), ("delta", -0.01),
                                         ("alpha", -0.05), ("R", 0.0), ("km", float("nan")),
-                                        ("shaft_model", 3)])
-def test_non_physical_parameter_is_an_error_at_initialization(plant, name, value):
+                                        ("shaft_model", 3), ("q1_0", float("inf"))])
+def test_non_physical_parameter_is_refused_and_the_old_value_kept(plant, name, value):
     inst = Instance(plant)
     inst.fmu.setupExperiment(startTime=0.0)
     inst.fmu.enterInitializationMode()
-    inst.set(name, value)
+    with pytest.raises(Exception, match="status 3"):
+        inst.set(name, value)
+    assert any(name in m and (repr(value) in m or str(value) in m) for m in inst.errors()), inst.log
+    inst.fmu.exitInitializationMode()  # the instance stays usable, with the default
+    inst.fmu.doStep(0.0, 1e-3)
+    default = getattr(P, name, 0.0)
+    got = inst.fmu.getInteger([inst.vr[name]]) if name == "shaft_model" else inst.get(name)
+    assert got == [default]
+    inst.free()
+
+
+def test_constraint_between_parameters_is_checked_at_initialization(plant):
+    inst = Instance(plant)
+    inst.fmu.setupExperiment(startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    inst.set("shaft_model", 2)  # smooth shaft: a*delta must be < 1
+    inst.set("delta", 0.05)  # a*delta = 1.5, each value valid alone
     with pytest.raises(Exception, match="status 3"):
         inst.fmu.exitInitializationMode()
-    assert any(name in m and (repr(value) in m or str(value) in m) for m in inst.errors()), inst.log
+    assert any("a*delta < 1" in m for m in inst.errors()), inst.log
     with pytest.raises(Exception, match="status 3"):
         inst.fmu.doStep(0.0, 1e-3)
-    inst.fmu.freeInstance()
+    inst.set("delta", 0.02)  # corrected: still in initialization mode
+    inst.fmu.exitInitializationMode()
+    inst.fmu.doStep(0.0, 1e-3)
+    inst.free()
 
 
 @pytest.mark.parametrize("u_a", [float("nan"), float("inf"), -float("inf")])
@@ -158,12 +177,11 @@ def test_non_finite_input_is_rejected_and_state_kept(plant, u_a):
     inst.init({"u_a": 2.0})
     inst.fmu.doStep(0.0, 1e-3)
     before = inst.get("q1", "omega1", "q2", "omega2")
-    inst.set("u_a", u_a)
     with pytest.raises(Exception, match="status 3"):
-        inst.fmu.doStep(1e-3, 1e-3)
+        inst.set("u_a", u_a)
+    assert inst.get("u_a") == [2.0]  # the input keeps its value
     assert inst.get("q1", "omega1", "q2", "omega2") == before
-    assert any("u_a" in m for m in inst.errors())
-    inst.set("u_a", 2.0)
+    assert any("u_a" in m and "finite" in m for m in inst.errors())
     inst.fmu.doStep(1e-3, 1e-3)  # the host can go on
     assert inst.get("q1")[0] > before[0]
     inst.free()

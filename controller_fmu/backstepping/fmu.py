@@ -6,10 +6,11 @@ from typing import Any
 
 from pythonfmu import Boolean, DefaultExperiment, Integer
 
-from fmu_common import rig
+from fmu_common import rig, rules
 from fmu_common.slave import DriveSlave, Enumeration
 
 from . import law as bs
+from . import sampled
 from .sampled import BacksteppingLaw, Reference
 
 _PLANT = {
@@ -48,6 +49,7 @@ class BacksteppingController(DriveSlave):
     description = ("Adaptive backstepping load-speed control of the backlash drive: variant 0 corrected "
                    "(tuning functions, projection), variant 1 the paper's eqs. (38)+(41) as printed")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
+    constraints = bs.GAIN_CONSTRAINTS + sampled.CONSTRAINTS
     enumerations = (
         Enumeration("Variant", "Control and adaptation law", (
             ("corrected", "Chain-rule-correct design with tuning functions and projection (default)"),
@@ -58,13 +60,14 @@ class BacksteppingController(DriveSlave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         for name, (unit, text) in _PLANT.items():
-            self.add(name, rig.KNOWN[name], causality="parameter", unit=unit, description=f"{text} [{unit}]")
-        self.add_parameters(_GAINS, bs.BacksteppingGains(), variability="tunable")
+            self.add(name, rig.KNOWN[name], causality="parameter", unit=unit, description=f"{text} [{unit}]",
+                     rule=rules.POSITIVE)
+        self.add_parameters(_GAINS, bs.BacksteppingGains(), variability="tunable", limits=bs.GAIN_LIMITS)
         self.add("u_max", rig.U_A_MAX, causality="parameter", variability="tunable", unit="V",
-                 description="Output limit |u_a| <= u_max [V]")
+                 description="Output limit |u_a| <= u_max [V]", rule=sampled.LIMITS["u_max"])
         self.add("variant", 0, causality="parameter", enumeration="Variant",
                  description="0 corrected design (default), 1 the paper's law as printed")
-        self.add("paper_reading", 0, causality="parameter", kind=Integer,
+        self.add("paper_reading", 0, causality="parameter", kind=Integer, rule=sampled.LIMITS["paper_reading"],
                  description="Variant 1 only: 0 eq. (38) literally, 1 with the tanh of eq. (37) (see readme)")
         self.add("theta1_0", 0.0, causality="parameter", unit="rad", description="Initial estimate of delta [rad]")
         self.add("theta2_0", 0.0, causality="parameter", unit="rad/s2",
@@ -105,27 +108,6 @@ class BacksteppingController(DriveSlave):
             return BacksteppingLaw(coeffs, gains, self.variant, self.paper_reading, self.u_max)
         return self.cached("_cache_law", make)
 
-    def parameter_problems(self) -> list[str]:
-        problems = [f"{k} = {getattr(self, k)!r} must be finite and > 0" for k in _PLANT
-                    if not (getattr(self, k) > 0 and getattr(self, k) < float("inf"))]
-        if problems:
-            return problems
-        if self.variant not in (0, 1):
-            problems.append(f"variant = {self.variant!r} must be 0 (corrected) or 1 (paper)")
-        if self.paper_reading not in (0, 1):
-            problems.append(f"paper_reading = {self.paper_reading!r} must be 0 or 1")
-        if not self.u_max > 0:
-            problems.append(f"u_max = {self.u_max!r} must be > 0")
-        try:
-            bs.validate_gains(self.law().gains)
-        except ValueError as exc:
-            problems.append(str(exc))
-        if self.variant == 0 and not 0.0 <= self.theta1_0 <= self.theta1_max:
-            problems.append(f"theta1_0 = {self.theta1_0!r} must lie in [0, theta1_max = {self.theta1_max!r}]")
-        if self.variant == 0 and not self.theta2_0 >= 0.0:
-            problems.append(f"theta2_0 = {self.theta2_0!r} must be >= 0")
-        return problems
-
     def _x(self) -> tuple[float, float, float]:
         return self.omega2, self.x2, self.x3
 
@@ -134,11 +116,7 @@ class BacksteppingController(DriveSlave):
 
     def _evaluate(self) -> bs.ControlOutput:
         # One evaluation serves all outputs read for the same inputs and estimates.
-        key = (self._x(), self._ref(), self.theta)
-        hit = self.__dict__.get("_cache_eval")
-        if hit is None or hit[0] != key:
-            hit = self.__dict__["_cache_eval"] = (key, self.law().evaluate(self._x(), self.theta, self._ref()))
-        return hit[1]
+        return self.now("eval", lambda: self.law().evaluate(self._x(), self.theta, self._ref()))
 
     def _lyapunov(self) -> float:
         law = self.law()
@@ -148,7 +126,6 @@ class BacksteppingController(DriveSlave):
         return float(bs.lyapunov(out.z1, out.z2, out.z3, xi1, xi2, law.coeffs, law.gains))
 
     def initialize(self) -> None:
-        self.clear_caches()
         self.theta = (float(self.theta1_0), float(self.theta2_0))
 
     def step(self, t: float, h: float) -> None:

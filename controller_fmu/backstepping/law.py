@@ -36,7 +36,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from fmu_common import rig
+from fmu_common import rig, rules
 
 
 @dataclass(frozen=True)
@@ -179,6 +179,16 @@ class ControlOutput(NamedTuple):
     dtheta2: float
 
 
+#: The rules of each gain (checked by :func:`validate_gains` and, in the FMU, at every set).
+GAIN_LIMITS: dict[str, rules.Range] = {
+    n: rules.POSITIVE for n in ("c1", "c2", "c3", "gamma", "beta", "a", "b", "theta1_max")}
+#: 1 - a θ̂1 sech²(a x2), the x3 coefficient of z2' that α2 divides by, must stay > 0 over the box.
+GAIN_CONSTRAINTS = (
+    rules.Constraint(("a", "theta1_max"), "a*theta1_max < 1 (otherwise 1 - a*theta1_hat*sech^2(a*x2) can reach 0)",
+                     lambda g: g.a * g.theta1_max < 1.0),
+)
+
+
 def validate_gains(gains: BacksteppingGains) -> None:
     """Check that the gains define a well-posed design.
 
@@ -193,15 +203,9 @@ def validate_gains(gains: BacksteppingGains) -> None:
         a·theta1_max >= 1, in which case 1 - a θ̂1 sech²(a x2) can vanish and
         the virtual control α2 (which divides by it) is undefined.
     """
-    names = ("c1", "c2", "c3", "gamma", "beta", "a", "b", "theta1_max")
-    bad = [n for n in names if not (math.isfinite(getattr(gains, n)) and getattr(gains, n) > 0.0)]
-    if bad:
-        raise ValueError(f"gains must be finite and > 0: {', '.join(bad)}")
-    if gains.a * gains.theta1_max >= 1.0:
-        raise ValueError(
-            f"a*theta1_max = {gains.a * gains.theta1_max:g} must be < 1 "
-            "(otherwise 1 - a*theta1_hat*sech^2(a*x2) can reach 0)"
-        )
+    found = rules.problems(gains, GAIN_LIMITS, GAIN_CONSTRAINTS)
+    if found:
+        raise ValueError(f"gains: {found[0]}")
 
 
 def corrected_law(

@@ -24,12 +24,25 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from fmu_common import rig
+from fmu_common import rig, rules
 
 from . import law as bs
 
 CORRECTED, PAPER = 0, 1
 MAX_SUBSTEP = 1e-3  # s
+
+#: The rules of the block's options and initial estimates (the gains' are in :mod:`.law`).
+LIMITS: dict[str, rules.Range | frozenset[int]] = {
+    "variant": frozenset({CORRECTED, PAPER}), "paper_reading": frozenset({0, 1}), "u_max": rules.POSITIVE,
+    "theta1_0": rules.ANY, "theta2_0": rules.ANY,
+}
+#: The corrected variant keeps θ̂1 in [0, θ1_max] and θ̂2 >= 0: it must start there.
+CONSTRAINTS = (
+    rules.Constraint(("variant", "theta1_0", "theta1_max"), "0 <= theta1_0 <= theta1_max (corrected variant)",
+                     lambda v: v.variant != CORRECTED or 0.0 <= v.theta1_0 <= v.theta1_max),
+    rules.Constraint(("variant", "theta2_0"), "theta2_0 >= 0 (corrected variant)",
+                     lambda v: v.variant != CORRECTED or v.theta2_0 >= 0.0),
+)
 
 
 class Reference(NamedTuple):

@@ -26,6 +26,7 @@ class PIDController(DriveSlave):
 
     description = "Speed PID on motor or load speed, with anti-windup and a tracking input for bumpless transfer"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
+    constraints = pid.CONSTRAINTS
     enumerations = (
         Enumeration("MeasuredSpeed", "Speed fed back to the PID", (
             ("motor_speed", "omega1, motor speed"),
@@ -36,7 +37,7 @@ class PIDController(DriveSlave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         defaults = pid.PidGains()
-        self.add_parameters(_GAINS, defaults, variability="tunable")
+        self.add_parameters(_GAINS, defaults, variability="tunable", limits=pid.LIMITS)
         self.add("measured", defaults.measured, causality="parameter", enumeration="MeasuredSpeed",
                  description="Measured speed: 0 motor speed omega1, 1 load speed omega2")
         self.add("r", 0.0, causality="input", unit="rad/s", description="Speed reference y_d [rad/s]")
@@ -59,13 +60,6 @@ class PIDController(DriveSlave):
         """The parameters as currently set."""
         return self.parameters_as(pid.PidGains)
 
-    def parameter_problems(self) -> list[str]:
-        try:
-            pid.validate_pid_gains(self.gains())
-        except ValueError as exc:
-            return [str(exc)]
-        return []
-
     def _measurement(self) -> float:
         return pid.select_measurement(self.omega1, self.omega2, self.gains())
 
@@ -73,7 +67,6 @@ class PIDController(DriveSlave):
         return pid.pid_output(self.state, self.r, self._measurement(), self.u_track, self.active, self.gains())
 
     def initialize(self) -> None:
-        self.clear_caches()
         self.state = pid.initial_pid_state(y0=self._measurement())
 
     def step(self, t: float, h: float) -> None:

@@ -40,8 +40,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from fmu_common import rig
-from fmu_common.rules import is_finite_real
+from fmu_common import rig, rules
 
 #: Measurement selector values for :attr:`PidGains.measured`.
 MEASURED_MOTOR_SPEED = 0
@@ -100,48 +99,35 @@ class PidState(NamedTuple):
     filter_state: float = 0.0
 
 
+#: The rules of each parameter (checked by :func:`validate_pid_gains` and, in the FMU, at every set).
+LIMITS: dict[str, rules.Range | frozenset[int]] = {
+    "Kp": rules.NON_NEGATIVE, "Ki": rules.NON_NEGATIVE, "Kd": rules.NON_NEGATIVE, "Tf": rules.NON_NEGATIVE,
+    "u_min": rules.ANY, "u_max": rules.ANY, "Tt": rules.POSITIVE,
+    "measured": frozenset({MEASURED_MOTOR_SPEED, MEASURED_LOAD_SPEED}),
+}
+CONSTRAINTS = (
+    rules.Constraint(("u_min", "u_max"), "u_min < u_max", lambda g: g.u_min < g.u_max),
+    rules.Constraint(("Kd", "Tf"), "Tf > 0 when Kd > 0 (the derivative filter)", lambda g: g.Kd == 0.0 or g.Tf > 0.0),
+)
+
+
 def validate_pid_gains(g: PidGains) -> None:
     """Check a parameter set and raise on the first invalid entry.
 
     Parameters
     ----------
     g : PidGains
-        Parameters to check.
+        Parameters to check (rules: :data:`LIMITS`, :data:`CONSTRAINTS`).
 
     Raises
     ------
     ValueError
-        If a parameter is non-finite or outside its admissible range; the
-        message names the parameter and its value.
+        If a parameter is non-finite or outside its admissible range, or two break a
+        constraint; the message names the parameters and their values.
     """
-    for name in ("Kp", "Ki", "Kd", "Tf", "u_min", "u_max", "Tt"):
-        value = getattr(g, name)
-        if not is_finite_real(value):
-            raise ValueError(
-                f"PID parameter {name} must be a finite real number, got {value!r}"
-            )
-    for name in ("Kp", "Ki", "Kd"):
-        value = getattr(g, name)
-        if value < 0.0:
-            raise ValueError(f"PID parameter {name} must be >= 0, got {value!r}")
-    if g.Tf < 0.0:
-        raise ValueError(f"PID parameter Tf must be >= 0, got {g.Tf!r}")
-    if g.Kd > 0.0 and g.Tf <= 0.0:
-        raise ValueError(
-            f"PID parameter Tf must be > 0 when Kd > 0 (Kd={g.Kd!r}), got {g.Tf!r}"
-        )
-    if g.u_min >= g.u_max:
-        raise ValueError(
-            "PID parameter u_min must be < u_max, "
-            f"got u_min={g.u_min!r}, u_max={g.u_max!r}"
-        )
-    if g.Tt <= 0.0:
-        raise ValueError(f"PID parameter Tt must be > 0, got {g.Tt!r}")
-    if isinstance(g.measured, bool) or g.measured not in (
-        MEASURED_MOTOR_SPEED,
-        MEASURED_LOAD_SPEED,
-    ):
-        raise ValueError(f"PID parameter measured must be 0 or 1, got {g.measured!r}")
+    found = rules.problems(g, LIMITS, CONSTRAINTS)
+    if found:
+        raise ValueError(f"PID parameter {found[0]}")
 
 
 def initial_pid_state(y0: float = 0.0, integrator: float = 0.0) -> PidState:

@@ -26,9 +26,10 @@ class ControlSwitch(DriveSlave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.add("t_switch", 50.0, causality="parameter", variability="tunable", unit="s",
-                 description="Switching instant from PID to backstepping [s]")
+                 description="Switching instant from PID to backstepping [s]", rule=switch.LIMITS["t_switch"])
         self.add("T_blend", 0.0, causality="parameter", variability="tunable", unit="s",
-                 description="Duration of a linear blend after t_switch; 0 switches hard [s]")
+                 description="Duration of a linear blend after t_switch; 0 switches hard [s]",
+                 rule=switch.LIMITS["T_blend"])
         self.add("select_mode", switch.SELECT_MODE_TIME, causality="parameter", enumeration="SelectMode",
                  description="0 switch at t_switch, 1 follow the select input")
         self.add("u_pid", 0.0, causality="input", unit="V", description="PID command [V]")
@@ -44,13 +45,6 @@ class ControlSwitch(DriveSlave):
         self.add("abc_active", causality="output", kind=Boolean,
                  description="True while the backstepping controller is active",
                  depends_on=("select",), getter=lambda: self._output()[1] == switch.ACTIVE_ABC)
-
-    def parameter_problems(self) -> list[str]:
-        try:
-            switch.validate_switch_params(self.t_switch, self.T_blend, self.select_mode)
-        except ValueError as exc:
-            return [str(exc)]
-        return []
 
     def _output(self) -> tuple[float, int]:
         return switch.switch_output(self.time + switch.TIME_TOLERANCE, self.u_pid, self.u_abc, self.t_switch,

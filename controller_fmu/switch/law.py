@@ -17,7 +17,9 @@ The function is stateless, so it has no FMU state of its own.
 
 from __future__ import annotations
 
-from fmu_common.rules import is_finite_real
+from types import SimpleNamespace
+
+from fmu_common import rules
 
 #: Active index values returned by :func:`switch_output`.
 ACTIVE_PID = 0
@@ -30,6 +32,13 @@ TIME_TOLERANCE = 1e-9
 #: ``select_mode`` values.
 SELECT_MODE_TIME = 0
 SELECT_MODE_INPUT = 1
+
+
+#: The rules of each parameter (checked by :func:`validate_switch_params` and, in the FMU, at every set).
+LIMITS: dict[str, rules.Range | frozenset[int]] = {
+    "t_switch": rules.ANY, "T_blend": rules.NON_NEGATIVE,
+    "select_mode": frozenset({SELECT_MODE_TIME, SELECT_MODE_INPUT}),
+}
 
 
 def validate_switch_params(t_switch: float, T_blend: float, select_mode: int) -> None:
@@ -50,20 +59,10 @@ def validate_switch_params(t_switch: float, T_blend: float, select_mode: int) ->
     ValueError
         If a parameter is invalid; the message names it and its value.
     """
-    for name, value in (("t_switch", t_switch), ("T_blend", T_blend)):
-        if not is_finite_real(value):
-            raise ValueError(
-                f"switch parameter {name} must be a finite real number, got {value!r}"
-            )
-    if T_blend < 0.0:
-        raise ValueError(f"switch parameter T_blend must be >= 0, got {T_blend!r}")
-    if isinstance(select_mode, bool) or select_mode not in (
-        SELECT_MODE_TIME,
-        SELECT_MODE_INPUT,
-    ):
-        raise ValueError(
-            f"switch parameter select_mode must be 0 or 1, got {select_mode!r}"
-        )
+    values = SimpleNamespace(t_switch=t_switch, T_blend=T_blend, select_mode=select_mode)
+    found = rules.problems(values, LIMITS)
+    if found:
+        raise ValueError(f"switch parameter {found[0]}")
 
 
 def switch_output(
