@@ -37,7 +37,8 @@ class ReferenceGenerator(DriveSlave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self.add_parameters(_PARAMETERS, reference.ReferenceParameters(), variability="tunable", limits=reference.LIMITS)
+        self.add_parameters(_PARAMETERS, reference.ReferenceParameters(), variability="tunable",
+                            limits=reference.LIMITS)
         for name, unit, text, index in _OUTPUTS:
             self.add(name, causality="output", unit=unit, description=f"{text} [{unit}]", depends_on=(),
                      getter=lambda i=index: reference.reference_signals(self.time, self.params())[i])
