@@ -51,7 +51,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, stop_time: float | None = No
         results[label] = res
         stem = scenario.name + (f"_{label}" if label else "")
         csv_files.append(write_csv(out_dir / f"{stem}.csv", res))
-        ssp_files.append(export_ssp(scenario, out_dir / f"{stem}.ssp", params))
+        ssp_files.append(export_ssp(scenario, out_dir / f"{stem}.ssp", params, step=h))
         metrics += [(label, phase_metrics(res.time, res.data, p)) for p in scenario.phases]
     table = format_table(metrics)
     (out_dir / f"{scenario.name}_metrics.txt").write_text(table + "\n")

@@ -34,6 +34,15 @@ def test_descriptions_units_and_structure(fmus, name):
         # an explicit list, possibly empty, with a kind per entry (FMI Library crashes otherwise)
         assert u.dependencies is not None and len(u.dependencies) == len(u.dependenciesKind)
         assert all(d.causality == "input" for d in u.dependencies)
+    # InitialUnknowns: every output, with the inputs it reads and (at most) the exact parameters
+    knowns = {v.name for v in md.modelVariables if v.causality in ("input", "parameter")}
+    outputs = {u.variable.name: {d.name for d in u.dependencies} for u in md.outputs}
+    assert {u.variable.name for u in md.initialUnknowns} == set(outputs)
+    for u in md.initialUnknowns:
+        assert u.dependencies is not None and len(u.dependencies) == len(u.dependenciesKind)
+        deps = {d.name for d in u.dependencies}
+        assert outputs[u.variable.name] <= deps <= knowns
+        assert deps & {v.name for v in md.modelVariables if v.causality == "input"} == outputs[u.variable.name]
     assert md.defaultExperiment is not None and md.defaultExperiment.stepSize is not None
     with zipfile.ZipFile(fmus[name]) as z:
         assert "documentation/index.html" in z.namelist()

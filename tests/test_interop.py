@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from scenarios.catalog import SCENARIOS
+from scenarios.interop.omsimulator import omsimulator
 from scenarios.results import read_csv
 from tests.closed_loop import COMPARED, max_scaled_difference, run_master
 
@@ -23,6 +24,9 @@ T = 2.0  # shortened runs: the switch at 1 s
 
 needs_libcosim = pytest.mark.skipif(importlib.util.find_spec("libcosimpy") is None,
                                     reason="libcosimpy is not installed (pip install -e '.[test]')")
+needs_omsimulator = pytest.mark.skipif(
+    omsimulator() is None,
+    reason="OMSimulator not found (set OMSIMULATOR or PATH; it builds from source: scenarios/interop/omsimulator.py)")
 needs_toolbox = pytest.mark.skipif(importlib.util.find_spec("fmu_manipulation_toolbox") is None,
                                    reason="fmu-manipulation-toolbox is not installed (pip install -e '.[test]')")
 
@@ -86,6 +90,20 @@ def test_host_environment_preloads_libpython():
     assert env["LD_PRELOAD"].split(":")[0] == lib
     assert sysconfig.get_paths()["purelib"] in env["PYTHONPATH"].split(os.pathsep)
     assert "/x" in env["PYTHONPATH"].split(os.pathsep)
+
+
+# ------------------------------------------------------------------------------------------ OMSimulator
+@needs_omsimulator
+def test_omsimulator_runs_the_exported_ssp_as_the_master_gauss_seidel(fmus):
+    """OMSimulator's command line loads the SSP as exported (its annotation, the FMUs' InitialUnknowns)."""
+    from scenarios.interop.omsimulator import run_omsimulator
+
+    scenario = SCENARIOS["paper"].shortened(T)
+    oms = run_omsimulator(scenario, COMPARED)
+    gs = run_master(scenario)
+    np.testing.assert_allclose(oms.time, gs.time, rtol=0, atol=1e-12)
+    # its CSV carries 12 significant digits; measured: 5e-10 (theta2_hat), 6e-11 (omega1)
+    assert max_scaled_difference(oms.data, gs.data, COMPARED) <= 1e-8
 
 
 # ------------------------------------------------------------------------------------------ container

@@ -167,7 +167,7 @@ def run_libcosim(scenario: Scenario | str, stop_time: float | None = None, step:
         raise LibcosimError(f"libcosim ignores FMI 2.0 Enumeration variables; cannot set {', '.join(enums)}")
     step_ns = to_ns(step)
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
-        ssp = export_ssp(scenario, Path(tmp) / f"{scenario.name}.ssp", params, scenario.stop_time, fmu_dir)
+        ssp = export_ssp(scenario, Path(tmp) / f"{scenario.name}.ssp", params, scenario.stop_time, fmu_dir, step)
         out = Path(tmp) / "libcosim.csv"
         cmd = [sys.executable, "-m", "scenarios.interop.libcosim", str(ssp),
                "--stop-time", repr(float(scenario.stop_time)), "--step-ns", str(step_ns),

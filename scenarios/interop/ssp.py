@@ -22,11 +22,14 @@ from ..paths import FMU_DIR
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+#: OMSimulator's annotation namespace (the URI OMSimulator itself writes).
+OMS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
 _TYPES = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean", "String": "String"}
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 # The standard's prefixes: libcosim's SSP parser matches element names with them literally
 # ("ssd:SystemStructureDescription"), so ElementTree's default ns0/ns1 would not load there.
-for _prefix, _uri in (("ssc", SSC), ("ssd", SSD), ("ssv", SSV)):
+# OMSimulator (pugixml) reads its annotation with the literal prefix oms: too.
+for _prefix, _uri in (("ssc", SSC), ("ssd", SSD), ("ssv", SSV), ("oms", OMS)):
     register_namespace(_prefix, _uri)
 
 
@@ -46,9 +49,22 @@ def _ssv(name: str, values: dict[str, Any], types: dict[str, str]) -> bytes:
     return _xml(root)
 
 
+def _oms_annotation(parent: Element, **simulation: str) -> Element:
+    """OMSimulator's own annotation (``type="org.openmodelica"``); other tools ignore it."""
+    annotations = SubElement(parent, f"{{{SSD}}}Annotations")
+    annotation = SubElement(annotations, f"{{{SSC}}}Annotation", type="org.openmodelica")
+    oms = SubElement(annotation, f"{{{OMS}}}Annotations")
+    return SubElement(oms, f"{{{OMS}}}SimulationInformation", **simulation)
+
+
 def system_structure(scenario: Scenario, parameters: dict[str, Any], stop_time: float,
-                     fmu_dir: Path = FMU_DIR) -> tuple[bytes, dict[str, bytes]]:
-    """The SSD document and the SSV files (by archive path) of a scenario."""
+                     fmu_dir: Path = FMU_DIR, step: float | None = None) -> tuple[bytes, dict[str, bytes]]:
+    """The SSD document and the SSV files (by archive path) of a scenario.
+
+    The System carries OMSimulator's annotation of its fixed-step master (``oms-ma``, step
+    ``step``, default the scenario's): OMSimulator's command line needs it to build the
+    system (without it: ``[NewSystem] internal error``); libcosim and FMPy ignore it.
+    """
     mds = {c: read_model_description(str(fmu_dir / f"{m}.fmu")) for c, m in scenario.components.items()}
     used: dict[str, set[str]] = defaultdict(set)
     for src, dst in scenario.connections:
@@ -84,15 +100,19 @@ def system_structure(scenario: Scenario, parameters: dict[str, Any], stop_time: 
         (sc, sv), (dc, dv) = src.split(".", 1), dst.split(".", 1)
         SubElement(connections, f"{{{SSD}}}Connection", startElement=sc, startConnector=sv, endElement=dc,
                    endConnector=dv)
-    SubElement(root, f"{{{SSD}}}DefaultExperiment", startTime="0", stopTime=repr(float(stop_time)))
+    master = _oms_annotation(system)
+    SubElement(master, f"{{{OMS}}}FixedStepMaster", description="oms-ma",
+               stepSize=repr(float(step or scenario.step)))
+    experiment = SubElement(root, f"{{{SSD}}}DefaultExperiment", startTime="0", stopTime=repr(float(stop_time)))
+    _oms_annotation(experiment, resultFile=f"{scenario.name}_res.mat", loggingInterval="0", bufferSize="10")
     return _xml(root), ssv_files
 
 
 def export_ssp(scenario: Scenario, path: Path, parameters: dict[str, Any] | None = None,
-               stop_time: float | None = None, fmu_dir: Path = FMU_DIR) -> Path:
+               stop_time: float | None = None, fmu_dir: Path = FMU_DIR, step: float | None = None) -> Path:
     """Write ``scenario`` (one variant's ``parameters``) as an ``.ssp`` archive at ``path``."""
-    params = scenario.parameters if parameters is None else parameters
-    ssd, ssvs = system_structure(scenario, params, stop_time or scenario.stop_time, fmu_dir)
+    params = scenario.variant_parameters() if parameters is None else parameters
+    ssd, ssvs = system_structure(scenario, params, stop_time or scenario.stop_time, fmu_dir, step)
     entries = {"SystemStructure.ssd": ssd, **ssvs}
     for model in sorted(set(scenario.components.values())):
         entries[f"resources/{model}.fmu"] = (fmu_dir / f"{model}.fmu").read_bytes()
