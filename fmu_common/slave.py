@@ -364,13 +364,24 @@ class DriveSlave(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001
             bad = [vr for vr in vrs if vr not in getters]
             if bad:
-                self.error(f"get{kind}: value reference {bad[0]} is not a {kind} variable")
+                self.error(f"get{kind}: {self._not_a(bad[0], kind)}")
             else:
                 self.error(f"get{kind} failed: {type(exc).__name__}: {exc}")
             return [zero] * len(vrs)
 
+    def _not_a(self, vr: int, kind: str) -> str:
+        var = self.vars.get(vr)
+        if var is None:
+            return f"value reference {vr} is not a variable of this FMU"
+        return f"value reference {vr} is {var.name}, a {type(var).__name__} variable, not a {kind}"
+
     def get_real(self, vrs: list[int]) -> list[float]:
-        return self._get(vrs, "Real", 0.0)
+        values = self._get(vrs, "Real", 0.0)
+        if not all(map(math.isfinite, values)):  # an overflow is an error, not a silent value
+            bad = [(vr, v) for vr, v in zip(vrs, values, strict=True) if not math.isfinite(v)]
+            self.error("getReal: " + ", ".join(f"{self.vars[vr].name} = {v!r}" for vr, v in bad)
+                       + " is not finite (the model overflowed with these parameters or inputs)")
+        return values
 
     def get_integer(self, vrs: list[int]) -> list[int]:
         if len(vrs) == 1 and vrs[0] == STATUS_VR:
@@ -394,7 +405,7 @@ class DriveSlave(Fmi2Slave):
         for vr, value in zip(vrs, values, strict=False):
             entry = table.get(vr)
             if entry is None:
-                self.error(f"set{kind}: value reference {vr} is not a {kind} variable")
+                self.error(f"set{kind}: {self._not_a(vr, kind)} (ignored)")
                 continue
             name = entry.name
             if mode not in entry.modes:

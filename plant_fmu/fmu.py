@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -102,7 +103,10 @@ class DrivePlant(DriveSlave):
         self.state = self._integrator().initial_state(y0, self.u_a, self.M_load)
 
     def step(self, t: float, h: float) -> None:
-        self.state, self.events = self._integrator().advance(self.state, self.u_a, self.M_load, h)
+        state, events = self._integrator().advance(self.state, self.u_a, self.M_load, h)
+        if not all(map(math.isfinite, state.y)):
+            raise ValueError(f"the state became non-finite ({list(state.y)}): the inputs or parameters overflow")
+        self.state, self.events = state, events
 
     def _integrator(self) -> DriveIntegrator:
         return self.cached("_cache_integrator", lambda: DriveIntegrator(self.params()))

@@ -33,7 +33,7 @@ MAX_SUBSTEP = 1e-3  # s
 
 #: The rules of the block's options and initial estimates (the gains' are in :mod:`.law`).
 LIMITS: dict[str, rules.Range | frozenset[int]] = {
-    "variant": frozenset({CORRECTED, PAPER}), "paper_reading": frozenset({0, 1}), "u_max": rules.POSITIVE,
+    "variant": frozenset({CORRECTED, PAPER}), "paper_reading": rules.Range(0, 1), "u_max": rules.POSITIVE,
     "theta1_0": rules.ANY, "theta2_0": rules.ANY,
 }
 #: The corrected variant keeps θ̂1 in [0, θ1_max] and θ̂2 >= 0: it must start there.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from pythonfmu import Boolean, DefaultExperiment
@@ -70,5 +71,7 @@ class PIDController(DriveSlave):
         self.state = pid.initial_pid_state(y0=self._measurement())
 
     def step(self, t: float, h: float) -> None:
-        self.state = pid.pid_step(self.state, self.r, self._measurement(), self.u_track, self.active, h,
-                                  self.gains())
+        state = pid.pid_step(self.state, self.r, self._measurement(), self.u_track, self.active, h, self.gains())
+        if not all(map(math.isfinite, state)):
+            raise ValueError(f"the PID state became non-finite ({state}): the gains or inputs overflow")
+        self.state = state
