@@ -177,7 +177,6 @@ class Fuzzer:
     # ------------------------------------------------------------------ per variable
     def variable(self, var) -> None:
         kind = _kind(var)
-        vr = var.valueReference
         modes = settable_in(var)
         for mode in MODES:
             inst = self.instance(mode)
