@@ -140,3 +140,37 @@ def test_state_round_trip_every_fmu(fmus, name):
         inst.fmu.doStep(k * 1e-3, 1e-3)
     assert inst.fmu.getReal(reals) == first
     inst.free()
+
+
+#: Other start values, for a second instance that must not disturb the first.
+OTHER = {
+    "DrivePlant": {"u_a": -2.0, "delta": 0.05},
+    "BacksteppingController": {"omega2": 3.0, "x2": -0.03, "x3": 1.0, "y_d": 5.0, "theta1_0": 0.02, "theta2_0": 5.0},
+    "PIDController": {"r": -4.0, "omega1": 2.0, "Kp": 1.0},
+    "ControlSwitch": {"u_pid": -1.0, "u_abc": 3.0, "t_switch": 0.02},
+    "ReferenceGenerator": {"amplitude": 5.0, "period": 0.05},
+}
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_instances_in_one_process_are_independent(fmus, name):
+    """Two instances stepped in turn: the first stays bit-identical to an instance run alone."""
+    reals = None
+    runs = []
+    for others in (0, 2):
+        insts = [Instance(fmus[name], f"i{k}") for k in range(1 + others)]
+        insts[0].init(MOVING[name])
+        for other in insts[1:]:
+            other.init(OTHER[name])
+        reals = _real_outputs(insts[0])
+        trace = []
+        for k in range(100):
+            for inst in insts:
+                inst.fmu.doStep(k * 1e-3, 1e-3)
+            trace.append(insts[0].fmu.getReal(reals))
+        runs.append(trace)
+        if others:
+            assert insts[1].fmu.getReal(reals) != trace[-1]  # the others really ran something else
+        for inst in insts:
+            inst.free()
+    assert runs[0] == runs[1]

@@ -72,6 +72,18 @@ def test_libcosim_reproduces_the_master_jacobi(fmus, tmp_path, name):
 
 
 @needs_libcosim
+def test_libcosim_worker_threads_give_the_same_result(fmus):
+    """libcosim steps the FMUs from its thread pool: 1 or 4 worker threads, bit-identical results."""
+    from scenarios.interop.libcosim import run_libcosim
+
+    scenario = SCENARIOS["tracking"].shortened(1.0)
+    one, four = (run_libcosim(scenario, record=COMPARED, worker_threads=n) for n in (1, 4))
+    assert len(one.time) == 1001
+    for key in COMPARED:
+        np.testing.assert_array_equal(one.data[key], four.data[key])
+
+
+@needs_libcosim
 def test_libcosim_refuses_enumerations_it_would_ignore(fmus):
     from scenarios.interop.libcosim import LibcosimError, run_libcosim
 

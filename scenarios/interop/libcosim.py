@@ -69,10 +69,12 @@ def to_ns(seconds: float) -> int:
 
 # ---------------------------------------------------------------------------------------- in process
 def run_ssp(ssp: Path, stop_time: float, step_ns: int = DEFAULT_STEP_NS,
-            record: list[str] | tuple[str, ...] = DEFAULT_RECORD) -> RunResult:
+            record: list[str] | tuple[str, ...] = DEFAULT_RECORD, use_annotation: bool = False) -> RunResult:
     """Run an ``.ssp`` archive in libcosim *in this process* and return the recorded signals.
 
     Needs :func:`host_environment` (libpython preloaded). Times are ``k * step_ns / 1e9``.
+    With ``use_annotation`` the algorithm is the SSD's own (its base step must be ``step_ns``;
+    its number of worker threads applies), otherwise a fixed-step algorithm of ``step_ns``.
     """
     from libcosimpy._internal import get_last_error_message, libcosimc, wrap_function
     from libcosimpy.CosimEnums import CosimVariableType
@@ -86,7 +88,7 @@ def run_ssp(ssp: Path, stop_time: float, step_ns: int = DEFAULT_STEP_NS,
     n_steps = stop_ns // step_ns
     log_output_level(CosimLogLevel.ERROR)
     try:
-        execution = CosimExecution.from_ssp_file(str(ssp), step_size=step_ns)
+        execution = CosimExecution.from_ssp_file(str(ssp), step_size=None if use_annotation else step_ns)
     except AssertionError:
         raise LibcosimError(f"libcosim could not load {ssp}: {get_last_error_message()}") from None
     slaves = {info.name.decode(): info.index for info in execution.slave_infos()}
@@ -151,11 +153,13 @@ def _enumerations(scenario: Scenario, parameters: dict[str, Any], fmu_dir: Path)
 
 def run_libcosim(scenario: Scenario | str, stop_time: float | None = None, step: float = 1e-3,
                  record: list[str] | tuple[str, ...] = DEFAULT_RECORD, parameters: dict[str, Any] | None = None,
-                 fmu_dir: Path = FMU_DIR, workdir: Path | None = None, timeout: float = 600.0) -> RunResult:
+                 fmu_dir: Path = FMU_DIR, workdir: Path | None = None, timeout: float = 600.0,
+                 worker_threads: int | None = None) -> RunResult:
     """Export ``scenario`` (shortened to ``stop_time``) as SSP and run it in libcosim in a child process.
 
     ``parameters`` default to the (shortened) scenario's; ``step`` is rounded to integer
-    nanoseconds. Raises :class:`LibcosimError` when libcosim refuses, fails or crashes.
+    nanoseconds; ``worker_threads`` sets the size of libcosim's thread pool (default: one
+    less than the cores). Raises :class:`LibcosimError` when libcosim refuses, fails or crashes.
     """
     if isinstance(scenario, str):
         scenario = SCENARIOS[scenario]
@@ -167,11 +171,12 @@ def run_libcosim(scenario: Scenario | str, stop_time: float | None = None, step:
         raise LibcosimError(f"libcosim ignores FMI 2.0 Enumeration variables; cannot set {', '.join(enums)}")
     step_ns = to_ns(step)
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
-        ssp = export_ssp(scenario, Path(tmp) / f"{scenario.name}.ssp", params, scenario.stop_time, fmu_dir, step)
+        ssp = export_ssp(scenario, Path(tmp) / f"{scenario.name}.ssp", params, scenario.stop_time, fmu_dir, step,
+                         worker_threads)
         out = Path(tmp) / "libcosim.csv"
         cmd = [sys.executable, "-m", "scenarios.interop.libcosim", str(ssp),
                "--stop-time", repr(float(scenario.stop_time)), "--step-ns", str(step_ns),
-               "--record", ",".join(record), "--out", str(out)]
+               "--record", ",".join(record), "--out", str(out), *(["--use-annotation"] if worker_threads else [])]
         proc = subprocess.run(cmd, env=host_environment(), capture_output=True, text=True, timeout=timeout,
                               cwd=tmp)
         if proc.returncode != 0 or not out.exists():
@@ -191,9 +196,10 @@ def _worker(argv: list[str] | None = None) -> int:
     parser.add_argument("--step-ns", type=int, required=True)
     parser.add_argument("--record", required=True, help="comma-separated signals")
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--use-annotation", action="store_true", help="the SSD's algorithm (worker threads)")
     args = parser.parse_args(argv)
     try:
-        result = run_ssp(args.ssp, args.stop_time, args.step_ns, tuple(args.record.split(",")))
+        result = run_ssp(args.ssp, args.stop_time, args.step_ns, tuple(args.record.split(",")), args.use_annotation)
     except LibcosimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -24,12 +24,14 @@ SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 #: OMSimulator's annotation namespace (the URI OMSimulator itself writes).
 OMS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
+#: The Open Simulation Platform's (libcosim's) annotation namespace.
+OSP = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 _TYPES = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean", "String": "String"}
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 # The standard's prefixes: libcosim's SSP parser matches element names with them literally
 # ("ssd:SystemStructureDescription"), so ElementTree's default ns0/ns1 would not load there.
 # OMSimulator (pugixml) reads its annotation with the literal prefix oms: too.
-for _prefix, _uri in (("ssc", SSC), ("ssd", SSD), ("ssv", SSV), ("oms", OMS)):
+for _prefix, _uri in (("ssc", SSC), ("ssd", SSD), ("ssv", SSV), ("oms", OMS), ("osp", OSP)):
     register_namespace(_prefix, _uri)
 
 
@@ -58,12 +60,17 @@ def _oms_annotation(parent: Element, **simulation: str) -> Element:
 
 
 def system_structure(scenario: Scenario, parameters: dict[str, Any], stop_time: float,
-                     fmu_dir: Path = FMU_DIR, step: float | None = None) -> tuple[bytes, dict[str, bytes]]:
+                     fmu_dir: Path = FMU_DIR, step: float | None = None,
+                     worker_threads: int | None = None) -> tuple[bytes, dict[str, bytes]]:
     """The SSD document and the SSV files (by archive path) of a scenario.
 
-    The System carries OMSimulator's annotation of its fixed-step master (``oms-ma``, step
-    ``step``, default the scenario's): OMSimulator's command line needs it to build the
-    system (without it: ``[NewSystem] internal error``); libcosim and FMPy ignore it.
+    Two tool annotations say how to run it, each ignored by the other tools:
+
+    * the System carries OMSimulator's fixed-step master (``oms-ma``, step ``step``, default
+      the scenario's): OMSimulator's command line needs it to build the system (without it:
+      ``[NewSystem] internal error``);
+    * the DefaultExperiment carries libcosim's fixed-step algorithm with the same base step,
+      and ``worker_threads`` (libcosim's default: one less than the cores) when given.
     """
     mds = {c: read_model_description(str(fmu_dir / f"{m}.fmu")) for c, m in scenario.components.items()}
     used: dict[str, set[str]] = defaultdict(set)
@@ -100,19 +107,24 @@ def system_structure(scenario: Scenario, parameters: dict[str, Any], stop_time: 
         (sc, sv), (dc, dv) = src.split(".", 1), dst.split(".", 1)
         SubElement(connections, f"{{{SSD}}}Connection", startElement=sc, startConnector=sv, endElement=dc,
                    endConnector=dv)
+    h = repr(float(step or scenario.step))
     master = _oms_annotation(system)
-    SubElement(master, f"{{{OMS}}}FixedStepMaster", description="oms-ma",
-               stepSize=repr(float(step or scenario.step)))
+    SubElement(master, f"{{{OMS}}}FixedStepMaster", description="oms-ma", stepSize=h)
     experiment = SubElement(root, f"{{{SSD}}}DefaultExperiment", startTime="0", stopTime=repr(float(stop_time)))
     _oms_annotation(experiment, resultFile=f"{scenario.name}_res.mat", loggingInterval="0", bufferSize="10")
+    annotation = SubElement(experiment.find(f"{{{SSD}}}Annotations"), f"{{{SSC}}}Annotation",
+                            type="com.opensimulationplatform")
+    algorithm = {"baseStepSize": h, **({"numWorkerThreads": str(worker_threads)} if worker_threads else {})}
+    SubElement(SubElement(annotation, f"{{{OSP}}}Algorithm"), f"{{{OSP}}}FixedStepAlgorithm", **algorithm)
     return _xml(root), ssv_files
 
 
 def export_ssp(scenario: Scenario, path: Path, parameters: dict[str, Any] | None = None,
-               stop_time: float | None = None, fmu_dir: Path = FMU_DIR, step: float | None = None) -> Path:
+               stop_time: float | None = None, fmu_dir: Path = FMU_DIR, step: float | None = None,
+               worker_threads: int | None = None) -> Path:
     """Write ``scenario`` (one variant's ``parameters``) as an ``.ssp`` archive at ``path``."""
     params = scenario.variant_parameters() if parameters is None else parameters
-    ssd, ssvs = system_structure(scenario, params, stop_time or scenario.stop_time, fmu_dir, step)
+    ssd, ssvs = system_structure(scenario, params, stop_time or scenario.stop_time, fmu_dir, step, worker_threads)
     entries = {"SystemStructure.ssd": ssd, **ssvs}
     for model in sorted(set(scenario.components.values())):
         entries[f"resources/{model}.fmu"] = (fmu_dir / f"{model}.fmu").read_bytes()
