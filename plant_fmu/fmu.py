@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any
 
-import numpy as np
 from pythonfmu import Boolean, DefaultExperiment
 
 from fmu_common.slave import DriveSlave, Enumeration
@@ -28,6 +28,14 @@ _PARAMETERS = {
     "a": ("1/rad", "Smoothing a of the tanh dead zone, eq. (7); needs a*delta < 1"),
     "b": ("s/rad", "Smoothing b of the tanh friction, eq. (8)"),
 }
+
+
+@lru_cache(maxsize=8)
+def _integrator_for(p: physics.DriveParameters) -> DriveIntegrator:
+    # An integrator holds only data derived from the parameters (its propagators), never a
+    # trajectory: instances with the same parameters share it, and a restored FMU state (which
+    # drops the _cache attributes) finds its propagators again instead of rebuilding them.
+    return DriveIntegrator(p)
 
 
 class DrivePlant(DriveSlave):
@@ -65,7 +73,7 @@ class DrivePlant(DriveSlave):
         self.add("M_load", 0.0, causality="input", unit="N.m",
                  description="External load torque M_load, opposing positive load speed [N.m]")
 
-        self.state = DriveState(np.zeros(4), (0, 0))
+        self.state = DriveState((0.0, 0.0, 0.0, 0.0), (0, 0))
         self.events = 0
         for name, unit, text, attr in (
             ("omega1", "rad/s", "Motor speed omega1", 1),
@@ -74,11 +82,11 @@ class DrivePlant(DriveSlave):
             ("q2", "rad", "Load angle q2", 2),
         ):
             self.add(name, causality="output", unit=unit, description=f"{text} [{unit}]", depends_on=(),
-                     getter=lambda i=attr: float(self.state.y[i]))
+                     getter=lambda i=attr: self.state.x[i])
         self.add("x2", causality="output", unit="rad", description="Shaft twist x2 = q1 - q2 [rad]", depends_on=(),
-                 getter=lambda: float(self.state.y[0] - self.state.y[2]))
+                 getter=lambda: self.state.x[0] - self.state.x[2])
         self.add("x3", causality="output", unit="rad/s", description="Twist rate x3 = omega1 - omega2 [rad/s]",
-                 depends_on=(), getter=lambda: float(self.state.y[1] - self.state.y[3]))
+                 depends_on=(), getter=lambda: self.state.x[1] - self.state.x[3])
         self.add("Ts", causality="output", unit="N.m", description="Shaft torque Ts [N.m]", depends_on=(),
                  getter=self._shaft_torque)
         self.add("Mf", causality="output", unit="N.m",
@@ -90,7 +98,7 @@ class DrivePlant(DriveSlave):
                  description="True while the load is stuck by static friction (omega2 = 0)", depends_on=(),
                  getter=lambda: self.state.mode[1] == 0)
         self.add("energy", causality="output", unit="J", description="Stored kinetic and spring energy [J]",
-                 depends_on=(), getter=lambda: physics.energy(self.state.y, self.params()))
+                 depends_on=(), getter=lambda: physics.energy(self.state.x, self.params()))
 
     # -- model
     def params(self) -> physics.DriveParameters:
@@ -102,25 +110,28 @@ class DrivePlant(DriveSlave):
 
     def initialize(self) -> None:
         self.clear_caches()  # parameters were set during initialization mode
-        y0 = np.array([self.q1_0, self.omega1_0, self.q2_0, self.omega2_0], dtype=float)
+        y0 = (self.q1_0, self.omega1_0, self.q2_0, self.omega2_0)
         self.state = self._integrator().initial_state(y0, self.u_a, self.M_load)
 
     def step(self, t: float, h: float) -> None:
-        self.state, self.events = self._integrator().advance(self.state, self.u_a, self.M_load, h)
+        # The integrator is looked up directly (no parameters read, no closure) on every step;
+        # it is rebuilt only after clear_caches(), i.e. after a parameter change or a state restore.
+        integ = self.__dict__.get("_cache_integrator") or self._integrator()
+        self.state, self.events = integ.advance(self.state, self.u_a, self.M_load, h)
 
     def _integrator(self) -> DriveIntegrator:
-        return self.cached("_cache_integrator", lambda: DriveIntegrator(self.params()))
+        return self.cached("_cache_integrator", lambda: _integrator_for(self.params()))
 
     # -- outputs
     def _shaft_torque(self) -> float:
-        y = self.state.y
-        return physics.shaft_torque(float(y[0] - y[2]), float(y[1] - y[3]), self.params())
+        q1, w1, q2, w2 = self.state.x
+        return physics.shaft_torque(q1 - q2, w1 - w2, self.params())
 
     def _friction_torque(self) -> float:
         p = self.params()
         if self.state.mode[1] == 0:
             return physics.stick_friction_torque(self._shaft_torque(), self.M_load, p)
-        return physics.slip_friction_torque(float(self.state.y[3]), p)
+        return physics.slip_friction_torque(self.state.x[3], p)
 
     def _current(self) -> float:
-        return physics.armature_current(self.u_a, float(self.state.y[1]), self.params())
+        return physics.armature_current(self.u_a, self.state.x[1], self.params())

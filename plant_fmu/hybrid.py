@@ -18,12 +18,36 @@ Newton iteration on the exact solution and the integration restarts there
 in the mode chosen by :func:`select_mode`. The result does not depend on the
 communication step. With a smooth model the same loop runs on a fixed-step
 RK4 flow (no closed form).
+
+Speed (piecewise-affine models). A step costs a few µs of plain Python when
+no event falls inside it, which is the common case at h = 1 ms:
+
+* the propagator ``[Φ, Γ] = exp([[A, B], [0, 0]]·τ)`` of each mode is built
+  once per step length τ (and parameter set), by its Taylor series: entries
+  within about an ulp. It is applied in scalar float arithmetic to
+  ``(x2, ω1, 0, ω2)`` and q2 is added back (the drive does not change when
+  both angles turn alike), so that rounding is relative to the twist and not
+  to angles of hundreds of radians; no numpy array is made per step;
+* the guards and their rates are affine in the twist, its rate and ω2 and are
+  evaluated as scalars at both ends of the step, with the checks of
+  :meth:`DriveIntegrator._first_event` (past -tol, Hermite dip);
+* only when a check fires is an event searched, on the Taylor polynomial of
+  the exact flow from the piece's start (degree from a bound of the balanced
+  norm, so that the truncation is below the rounding, see
+  :func:`_taylor_degree`). Guard values and rates along the piece are then
+  scalar polynomials in t, and a Newton step costs about a microsecond
+  instead of a 7×7 matrix exponential; :func:`select_mode` is mirrored in
+  scalars (:meth:`DriveIntegrator._select`, same decisions).
+
+The state is kept as a tuple of floats (:attr:`DriveState.x`); the numpy
+array :attr:`DriveState.y` is made only when someone reads it. The smooth
+models run the numpy loop (:meth:`DriveIntegrator._advance_general`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -41,12 +65,58 @@ MAX_EVENTS = 10_000  # per communication step; more means a Zeno-like mode chatt
 BAND = 4.0
 
 
-@dataclass(frozen=True)
-class DriveState:
-    """Continuous state ``y = [q1, ω1, q2, ω2]`` and the discrete mode."""
+# The balanced norm of a mode's A times the piece length stays below this, so that the Taylor
+# polynomial of the flow over a piece has modest degree and no cancellation (terms <= e^3).
+TAYLOR_BETA_MAX = 3.0
+_TAYLOR_EPS = 2.0**-60  # relative truncation of the Taylor polynomial (below double rounding)
 
-    y: np.ndarray
-    mode: Mode
+
+class DriveState:
+    """Continuous state ``y = [q1, ω1, q2, ω2]`` and the discrete mode.
+
+    Immutable by convention. The state is stored as the tuple of floats :attr:`x`;
+    :attr:`y` is the same as a read-only numpy array, made on first access (the
+    integrator itself never needs it, and an array per step costs more than the step).
+    Pickles (FMU state) as ``(x, mode)`` only.
+    """
+
+    __slots__ = ("x", "mode", "_y")
+
+    def __init__(self, y: Iterable[float], mode: Mode) -> None:
+        x = tuple(float(v) for v in y)
+        if len(x) != 4:
+            raise ValueError(f"DriveState needs 4 state values [q1, ω1, q2, ω2], got {len(x)}")
+        self.x: tuple[float, float, float, float] = x  # type: ignore[assignment]
+        self.mode: Mode = mode
+        self._y: np.ndarray | None = None
+
+    @property
+    def y(self) -> np.ndarray:
+        """``[q1, ω1, q2, ω2]`` as a read-only float array (copy it to modify)."""
+        y = self._y
+        if y is None:
+            y = np.array(self.x)
+            y.flags.writeable = False
+            self._y = y
+        return y
+
+    def __reduce__(self) -> tuple[type, tuple]:
+        return (DriveState, (self.x, self.mode))
+
+    def __repr__(self) -> str:
+        return f"DriveState(y={list(self.x)!r}, mode={self.mode!r})"
+
+
+_new_object = object.__new__
+
+
+def _state(x: tuple[float, float, float, float], mode: Mode) -> DriveState:
+    """A DriveState from a tuple of floats, without the checks of the constructor (hot path)."""
+    s = _new_object(DriveState)
+    s.x = x
+    s.mode = mode
+    s._y = None
+    return s
 
 
 def _shaft(y: np.ndarray, contact: int | None, p: DriveParameters) -> tuple[float, np.ndarray]:
@@ -217,8 +287,93 @@ def expm(M: np.ndarray) -> np.ndarray:
     return result
 
 
+# -- piecewise-affine models: scalar building blocks of the fast integrator
+
+# A guard of an affine mode as ``(a2, a3, aw, c0, cM, tol)``: its value is
+# ``a2·x2 + a3·x3 + aw·ω2 + c0 + cM·M_load`` (x2 = q1 − q2, x3 = ω1 − ω2) and its rate
+# ``a2·dx2 + a3·dx3 + aw·dω2``. Same guards, order and tolerances as :func:`guards`.
+Guard = tuple[float, float, float, float, float, float]
+
+
+def _affine_guards(mode: Mode, p: DriveParameters) -> tuple[Guard, ...]:
+    """The guards of an affine ``mode`` in the scalar form above (see :func:`guards`)."""
+    contact, friction = mode
+    d = p.delta
+    out: list[Guard] = []
+    if contact == 0:
+        out += [(-1.0, 0.0, 0.0, d, 0.0, TOL_X), (1.0, 0.0, 0.0, d, 0.0, TOL_X)]
+    else:
+        side = 1 if contact > 0 else -1
+        out.append((float(side), 0.0, 0.0, -d, 0.0, TOL_X))
+        if p.d_shaft > 0:
+            sign = side if abs(contact) == 1 else -side
+            out.append((sign * p.C, sign * p.d_shaft, 0.0, -sign * p.C * side * d, 0.0, TOL_T))
+    if friction in (1, -1):
+        out.append((0.0, 0.0, float(friction), 0.0, 0.0, TOL_W))
+    else:
+        # Ts = kC·x2 + kd·x3 + k0 in this contact mode; guards α − (Ts − M) and α + (Ts − M)
+        if contact in (1, -1):
+            kC, kd, k0 = p.C, p.d_shaft, -p.C * contact * d
+        else:
+            kC = kd = k0 = 0.0
+        out += [(-kC, -kd, 0.0, p.alpha - k0, 1.0, TOL_T), (kC, kd, 0.0, p.alpha + k0, -1.0, TOL_T)]
+    return tuple(out)
+
+
+def _balanced_norm(A: np.ndarray, s: float) -> float:
+    """∞-norm of D⁻¹·A·D with D = diag(1, s, 1, s): speeds in units of s, a bound on the flow's growth rate."""
+    d = np.array([1.0, s, 1.0, s])
+    return float(np.max(np.sum(np.abs(A) * d[None, :] / d[:, None], axis=1)))
+
+
+def _taylor_degree(beta: float) -> int:
+    """Degree n with β^n/(n+1)! <= 2^-60: the relative truncation of the flow's Taylor polynomial."""
+    n, term = 2, beta * beta / 6.0
+    while term > _TAYLOR_EPS:
+        n += 1
+        term *= beta / (n + 1)
+    return n
+
+
+class _AffineMode:
+    """What the fast integrator keeps per mode: A, the guards, and the propagators per step length."""
+
+    __slots__ = ("mode", "contact", "friction", "A", "guards", "norm", "props", "has_Ts", "cd", "Mf",
+                 "x_guards", "w_guard", "w_sign", "w_tol", "t_guards", "needs_dw1")
+
+    def __init__(self, mode: Mode, A: np.ndarray, p: DriveParameters, s: float) -> None:
+        self.mode = mode
+        self.contact, self.friction = mode
+        # For the inlined mode_rhs: Ts = C·(x2 − cd) + d_shaft·x3 in contact, Mf = friction·α.
+        self.has_Ts = self.contact in (1, -1)
+        self.cd = self.contact * p.delta
+        self.Mf = self.friction * p.alpha
+        self.A: tuple[float, ...] = tuple(A.ravel().tolist())
+        self.guards = _affine_guards(mode, p)
+        # The same guards sorted by what they read, for the step without event (terms with a zero
+        # coefficient left out: same values). On the twist only: (a2, c0, tol, guard); on ω2 only
+        # (at most one): the guard, its sign (0.0: none) and tol; the others (shaft torque, load
+        # torque): (a2, a3, c0, cM, tol, guard).
+        kinds: dict[tuple[bool, ...], list[Guard]] = {}
+        for g in self.guards:  # which of x2, x3, ω2, M_load it reads
+            kinds.setdefault((g[0] != 0.0, g[1] != 0.0, g[2] != 0.0, g[4] != 0.0), []).append(g)
+        self.x_guards = tuple((g[0], g[3], g[5], g) for g in kinds.pop((True, False, False, False), []))
+        (self.w_guard,) = kinds.pop((False, False, True, False), [None])
+        self.w_sign, self.w_tol = (self.w_guard[2], self.w_guard[5]) if self.w_guard else (0.0, 0.0)
+        self.t_guards = tuple((g[0], g[1], g[3], g[4], g[5], g) for gs in kinds.values() for g in gs)
+        self.needs_dw1 = any(g[1] != 0.0 for g in self.guards)
+        self.norm = _balanced_norm(A, s)
+        # τ -> (Φ row-major, Γ row-major) as 28 floats; [Φ, Γ] = expm([[A, B], [0, 0]]·τ)
+        self.props: dict[float, tuple[float, ...]] = {}
+
+
 class DriveIntegrator:
-    """Advances :class:`DriveState` over communication steps, with located events."""
+    """Advances :class:`DriveState` over communication steps, with located events.
+
+    Holds only data derived from the parameters (per-mode matrices and propagators), no
+    trajectory state: one integrator may serve several states, and results do not depend
+    on what it has cached.
+    """
 
     def __init__(self, p: DriveParameters) -> None:
         self.p = p
@@ -228,6 +383,20 @@ class DriveIntegrator:
         self.piece = 0.25 * math.pi / w_res
         self._affine: dict[Mode, tuple[np.ndarray, np.ndarray]] = {}
         self._flows: dict[tuple[Mode, float], tuple[np.ndarray, np.ndarray]] = {}
+        self._fast = p.affine
+        if self._fast:
+            self._w_res = w_res
+            self._modes: dict[Mode, _AffineMode] = {}
+            # Parameters read once, as plain floats, for the scalar code.
+            self._C, self._delta, self._alpha = p.C, p.delta, p.alpha
+            self._km, self._ke, self._R, self._J1, self._J2 = p.km, p.ke, p.R, p.J1, p.J2
+            self._ka, self._u_max, self._d_shaft, self._d_load = p.ka, p.u_max, p.d_shaft, p.d_load
+            self._consts = (p.C, p.km, p.ke, p.R, p.J1, p.J2, p.d_shaft, p.d_load)
+            # The event search uses the Taylor polynomial of the flow over a piece: keep its
+            # degree modest. With the project's rig this bound is far from active (β ≈ 1.1).
+            contacts = (0, 1, -1, 2, -2) if p.d_shaft > 0 else (0, 1, -1)
+            top = max(self._mode(m).norm for m in ((c, f) for c in contacts for f in (0, 1, -1)))
+            self.piece = min(self.piece, TAYLOR_BETA_MAX / top)
 
     # -- flows
     def _system(self, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
@@ -275,7 +444,7 @@ class DriveIntegrator:
             y = y + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         return y
 
-    # -- event location
+    # -- event location (general models: numpy, any flow)
     def _guard_at(self, y0: np.ndarray, mode: Mode, tau: float, w: np.ndarray, i: int) -> tuple[float, float]:
         """Guard i and its rate at ``tau`` seconds into the piece."""
         y = self.flow(y0, mode, tau, w)
@@ -299,6 +468,32 @@ class DriveIntegrator:
             if hi - lo <= xtol:
                 break
             t_new = t - f / df if df else 0.5 * (lo + hi)
+            if not lo < t_new < hi:
+                t_new = 0.5 * (lo + hi)
+            t = t_new
+            f, df = fun(t)
+        return hi
+
+    @staticmethod
+    def _root_closing(fun, lo: float, hi: float, xtol: float) -> float:
+        """:meth:`_root` (same contract and Newton steps) that also closes the bracket once converged.
+
+        When Newton has converged on the side fun > 0, :meth:`_root` can only shrink the bracket
+        by bisection towards the far end (~40 more evaluations); here a converged step is pushed
+        0.9·xtol past the root instead, so the bracket closes at the next evaluation.
+        """
+        t = hi
+        f, df = fun(t)
+        for _ in range(200):
+            if f > 0:
+                lo = t
+            else:
+                hi = t
+            if hi - lo <= xtol:
+                break
+            t_new = t - f / df if df else 0.5 * (lo + hi)
+            if df and abs(t_new - t) < 0.5 * xtol:
+                t_new = t + 0.9 * xtol if f > 0 else t - 0.9 * xtol
             if not lo < t_new < hi:
                 t_new = 0.5 * (lo + hi)
             t = t_new
@@ -342,14 +537,309 @@ class DriveIntegrator:
             best = t_i if best is None else min(best, t_i)
         return best
 
+    # -- piecewise-affine models: scalar fast path
+    def _mode(self, mode: Mode) -> _AffineMode:
+        md = self._modes.get(mode)
+        if md is None:
+            md = self._modes[mode] = _AffineMode(mode, self._system(mode)[0], self.p, self._w_res)
+        return md
+
+    def _propagator(self, md: _AffineMode, tau: float) -> tuple[float, ...]:
+        """[Φ, Γ] = expm([[A, B], [0, 0]]·tau) of ``md`` as 28 floats (Φ, then Γ, row-major).
+
+        Taylor series in Horner form, without scaling and squaring: tau <= piece keeps the
+        balanced norm below TAYLOR_BETA_MAX, and the entries come out within a few ulp
+        (:func:`expm`'s squarings leave up to ~1e-14 relative, which a fixed step repeats).
+        """
+        if len(md.props) > 64:  # e.g. a host with a new step size on every step; values do not depend on it
+            md.props.clear()
+        A, B = self._system(md.mode)
+        M = np.zeros((7, 7))
+        M[:4, :4] = A * tau
+        M[:4, 4:] = B * tau
+        eye = np.eye(7)
+        E = eye
+        for k in range(_taylor_degree(md.norm * tau) + 2, 0, -1):
+            E = eye + (M @ E) / k
+        prop = md.props[tau] = tuple(E[:4, :4].ravel().tolist() + E[:4, 4:].ravel().tolist())
+        return prop
+
+    def _rhs(self, contact: int, friction: int, q1: float, w1: float, q2: float, w2: float, u_r: float,
+             M_load: float) -> tuple[float, float, float, float]:
+        """:func:`mode_rhs` of an affine mode in scalars (same operations, same results)."""
+        if contact == 1 or contact == -1:
+            Ts = self._C * ((q1 - q2) - contact * self._delta) + self._d_shaft * (w1 - w2)
+        else:
+            Ts = 0.0
+        dw1 = (self._km * (u_r - self._ke * w1) / self._R - Ts) / self._J1
+        if friction == 0:
+            return w1, dw1, 0.0, 0.0
+        return w1, dw1, w2, (Ts - friction * self._alpha - self._d_load * w2 - M_load) / self._J2
+
+    def _select(self, q1: float, w1: float, q2: float, w2: float, u_r: float,
+                M_load: float) -> tuple[Mode, tuple[float, float, float, float]]:
+        """:func:`select_mode` for the affine models, in scalars (same decisions, same snapped state)."""
+        C, delta, alpha, d_shaft = self._C, self._delta, self._alpha, self._d_shaft
+        x2, x3 = q1 - q2, w1 - w2
+        guess = 0 if abs(w2) <= BAND * TOL_W else (1 if w2 > 0 else -1)
+        free = self._rhs(0, guess, q1, w1, q2, w2, u_r, M_load)
+        dx3 = free[1] - free[3]
+        contact = 0
+        for side in (1, -1):
+            if _leaving(side * x2 - delta, side * x3, side * dx3, BAND * TOL_X):
+                contact = side
+                if d_shaft > 0:
+                    raw = C * (x2 - side * delta) + d_shaft * x3
+                    rate = C * x3 + d_shaft * dx3
+                    if not _leaving(side * raw, side * rate, 0.0, BAND * TOL_T):
+                        contact = 2 * side
+                break
+        if w2 > BAND * TOL_W:
+            friction = 1
+        elif w2 < -BAND * TOL_W:
+            friction = -1
+        else:
+            if contact == 1 or contact == -1:
+                Ts = C * (x2 - contact * delta) + d_shaft * x3
+                stuck = self._rhs(contact, 0, q1, w1, q2, w2, u_r, M_load)
+                stuck_rate = C * stuck[0] + d_shaft * stuck[1]  # grad·rhs; rhs[2] = rhs[3] = 0 when stuck
+            else:
+                Ts = stuck_rate = 0.0
+            net = Ts - M_load
+            direction = 1 if net > 0 or (net == 0 and stuck_rate > 0) else -1
+            if _leaving(direction * net - alpha, direction * stuck_rate, 0.0, BAND * TOL_T):
+                friction = direction
+            else:
+                friction = 0
+                w2 = 0.0
+        return (contact, friction), (q1, w1, q2, w2)
+
+    def _taylor(self, md: _AffineMode, x: tuple[float, ...], f: tuple[float, ...],
+                tau: float) -> tuple[list[float], ...]:
+        """Coefficients of the exact flow ``y(t) = x + Σ_{k=1..n} c_k·t^k`` over [0, tau], highest first.
+
+        c_k = A^(k−1)·f / k! with f = y'(0) (the inputs enter only through f). The degree
+        makes the truncation relative to the state's change below 2^-60 (see the piece bound).
+        """
+        n = _taylor_degree(md.norm * tau)
+        a00, a01, a02, a03, a10, a11, a12, a13, a20, a21, a22, a23, a30, a31, a32, a33 = md.A
+        v0, v1, v2, v3 = f
+        c0, c1, c2, c3 = [v0], [v1], [v2], [v3]
+        for k in range(2, n + 1):
+            v0, v1, v2, v3 = (((a00 * v0 + a02 * v2) + (a01 * v1 + a03 * v3)) / k,
+                              ((a10 * v0 + a12 * v2) + (a11 * v1 + a13 * v3)) / k,
+                              ((a20 * v0 + a22 * v2) + (a21 * v1 + a23 * v3)) / k,
+                              ((a30 * v0 + a32 * v2) + (a31 * v1 + a33 * v3)) / k)
+            c0.append(v0)
+            c1.append(v1)
+            c2.append(v2)
+            c3.append(v3)
+        for c in (c0, c1, c2, c3):
+            c.reverse()
+        return c0, c1, c2, c3
+
+    @staticmethod
+    def _taylor_state(coeffs: tuple[list[float], ...], x: tuple[float, ...],
+                      t: float) -> tuple[float, float, float, float]:
+        out = []
+        for c, x0 in zip(coeffs, x, strict=True):
+            s = 0.0
+            for ck in c:
+                s = s * t + ck
+            out.append(x0 + s * t)
+        return out[0], out[1], out[2], out[3]
+
+    def _locate(self, md: _AffineMode, x: tuple[float, ...], f: tuple[float, ...], tau: float,
+                found: list[tuple[Guard, float, float, float, float]],
+                coeffs: tuple[list[float], ...] | None) -> tuple[float | None, tuple[list[float], ...]]:
+        """Search the guards in ``found`` over [0, tau] as :meth:`_first_event` does, on the Taylor polynomial.
+
+        ``found`` lists ``(guard, g0, g1, r0, r1)`` of the guards that end past -tol or may dip.
+        Returns the first crossing (or None) and the Taylor coefficients.
+        """
+        if coeffs is None:
+            coeffs = self._taylor(md, x, f, tau)
+        c0, c1, c2, c3 = coeffs
+        best: float | None = None
+        for (a2, a3, aw, _, _, tol), g0, g1, r0, r1 in found:
+            # The guard along the piece: g(t) = g0 + Σ d_k t^k, its rate g'(t).
+            ds = [a2 * (k0 - k2) + a3 * (k1 - k3) + aw * k3 for k0, k1, k2, k3 in zip(c0, c1, c2, c3, strict=True)]
+
+            def poly(t: float, ds: list[float] = ds, g0: float = g0) -> tuple[float, float]:
+                s = ds_ = 0.0
+                for d in ds:
+                    ds_ = ds_ * t + s
+                    s = s * t + d
+                return g0 + s * t, s + ds_ * t
+
+            hi = None
+            if g1 < -tol:
+                hi = tau
+            elif r0 < 0.0 < r1 and _hermite_min(g0, g1, r0, r1, tau) < _DIP_MARGIN * (
+                    abs(g0) + abs(g1) + (abs(r0) + abs(r1)) * tau):
+                def rate(t: float, poly=poly) -> tuple[float, None]:
+                    return -poly(t)[1], None
+
+                t_min = self._root(rate, 0.0, tau, 1e-9 * tau)
+                if poly(t_min)[0] < -tol:
+                    hi = t_min
+            if hi is None:
+                continue
+
+            def shifted(t: float, poly=poly, tol: float = tol) -> tuple[float, float]:
+                g, r = poly(t)
+                return g + tol, r
+
+            t_i = self._root_closing(shifted, 0.0, hi, 1e-15 + 4e-16 * hi)
+            best = t_i if best is None else min(best, t_i)
+        return best, coeffs
+
+    def _reselect_stuck(self, mode: Mode, q1: float, w1: float, q2: float, w2: float, u_r: float,
+                        M_load: float) -> tuple[Mode, tuple[float, float, float, float]]:
+        """select_mode at the start of a step in a stick mode: the inputs may free the load.
+
+        Shortcut, with the same result, when the state is clearly inside its stick mode
+        (outside every band, so select_mode would not look at rates).
+        """
+        c = mode[0]
+        x2 = q1 - q2
+        delta = self._delta
+        if w2 == 0.0 and self._d_shaft == 0 and (
+                (c == 0 and x2 - delta < -BAND * TOL_X and -x2 - delta < -BAND * TOL_X)
+                or ((c == 1 or c == -1) and c * x2 - delta > BAND * TOL_X)):
+            Ts = self._C * (x2 - c * delta) + self._d_shaft * (w1 - w2) if c else 0.0
+            if abs(Ts - M_load) - self._alpha < -BAND * TOL_T:
+                return mode, (q1, w1, q2, 0.0)
+        return self._select(q1, w1, q2, w2, u_r, M_load)
+
     # -- public
     def initial_state(self, y0: np.ndarray, u_a: float, M_load: float) -> DriveState:
         """The state at ``y0`` with its mode selected for the given inputs."""
+        if self._fast:
+            q1, w1, q2, w2 = (float(v) for v in y0)
+            mode, x = self._select(q1, w1, q2, w2, motor_voltage(u_a, self.p), M_load)
+            return _state(x, mode)
         mode, y = select_mode(np.asarray(y0, dtype=float), motor_voltage(u_a, self.p), M_load, self.p)
         return DriveState(y, mode)
 
     def advance(self, state: DriveState, u_a: float, M_load: float, h: float) -> tuple[DriveState, int]:
         """State after ``h`` seconds with ``u_a`` and ``M_load`` held; also the number of events."""
+        if not self._fast:
+            return self._advance_general(state, u_a, M_load, h)
+        # Piecewise-affine models, written for the step without event. Same loop as
+        # _advance_general: pieces of at most `piece`, the checks of _first_event at each piece's
+        # ends, a located event and select_mode when one fires; in scalars.
+        u_r = self._ka * u_a  # motor_voltage
+        if u_r > self._u_max:
+            u_r = self._u_max
+        elif u_r < -self._u_max:
+            u_r = -self._u_max
+        q1, w1, q2, w2 = state.x
+        mode = state.mode
+        if mode[1] == 0:
+            mode, (q1, w1, q2, w2) = self._reselect_stuck(mode, q1, w1, q2, w2, u_r, M_load)
+        md = self._modes.get(mode) or self._mode(mode)
+        C, km, ke, R, J1, J2, ds, dl = self._consts
+        piece = self.piece
+        t, events = 0.0, 0
+        while t < h:
+            tau = piece if piece < h - t else h - t  # min(h - t, piece)
+            sliding = md.friction != 0
+            # mode_rhs at the piece's start, inlined (same operations): f1 = dω1 when needed, f3 = dω2
+            Ts = C * ((q1 - q2) - md.cd) + ds * (w1 - w2) if md.has_Ts else 0.0
+            f3 = (Ts - md.Mf - dl * w2 - M_load) / J2 if sliding else 0.0
+            coeffs = None
+            if tau == h or tau == piece:
+                # Fixed step: the cached propagator. The drive does not change when both angles turn
+                # by the same amount, so Φ is applied to (x2, ω1, 0, ω2) and q2 added back: rounding
+                # is then relative to the twist, not to the angles (q1·Φ - q2·Φ lost ~1e-12 per step).
+                (p00, p01, _, p03, p10, p11, _, p13, p20, p21, _, p23, p30, p31, _, p33,
+                 g00, g01, g02, g10, g11, g12, g20, g21, g22, g30, g31, g32) = (
+                    md.props.get(tau) or self._propagator(md, tau))
+                x2 = q1 - q2
+                n1 = q2 + ((p00 * x2 + p01 * w1 + p03 * w2) + ((g00 * u_r + g01 * M_load) + g02))
+                n2 = (p10 * x2 + p11 * w1 + p13 * w2) + ((g10 * u_r + g11 * M_load) + g12)
+                n3 = q2 + ((p20 * x2 + p21 * w1 + p23 * w2) + ((g20 * u_r + g21 * M_load) + g22))
+                n4 = (p30 * x2 + p31 * w1 + p33 * w2) + ((g30 * u_r + g31 * M_load) + g32)
+            else:
+                f1 = (km * (u_r - ke * w1) / R - Ts) / J1
+                coeffs = self._taylor(md, (q1, w1, q2, w2), (w1, f1, w2 if sliding else 0.0, f3), tau)
+                n1, n2, n3, n4 = self._taylor_state(coeffs, (q1, w1, q2, w2), tau)
+            Tse = C * ((n1 - n3) - md.cd) + ds * (n2 - n4) if md.has_Ts else 0.0
+            e3 = (Tse - md.Mf - dl * n4 - M_load) / J2 if sliding else 0.0
+
+            # The checks of _first_event on the scalar guards: a guard past -tol at the start is an
+            # event there; one past -tol at the end, or one that may dip between, is searched.
+            x2a, x2b = q1 - q2, n1 - n3
+            dx2a, dx2b = (w1 - w2, n2 - n4) if sliding else (w1, n2)  # dx2 = ω1 − dq2/dt
+            at_start = False
+            found = None
+            for a2, c0, tol, guard in md.x_guards:
+                g0 = a2 * x2a + c0
+                if g0 < -tol:
+                    at_start = True
+                    break
+                g1 = a2 * x2b + c0
+                r0, r1 = a2 * dx2a, a2 * dx2b
+                if g1 < -tol or (r0 < 0.0 < r1 and _hermite_min(g0, g1, r0, r1, tau) < _DIP_MARGIN * (
+                        abs(g0) + abs(g1) + (abs(r0) + abs(r1)) * tau)):
+                    found = [*(found or ()), (guard, g0, g1, r0, r1)]
+            sign = md.w_sign
+            if sign and not at_start:
+                g0, g1, r0, r1 = sign * w2, sign * n4, sign * f3, sign * e3
+                if g0 < -md.w_tol:
+                    at_start = True
+                elif g1 < -md.w_tol or (r0 < 0.0 < r1 and _hermite_min(g0, g1, r0, r1, tau) < _DIP_MARGIN * (
+                        abs(g0) + abs(g1) + (abs(r0) + abs(r1)) * tau)):
+                    found = [*(found or ()), (md.w_guard, g0, g1, r0, r1)]
+            if md.t_guards and not at_start:
+                x3a, x3b = w1 - w2, n2 - n4
+                if md.needs_dw1:
+                    dx3a = (km * (u_r - ke * w1) / R - Ts) / J1 - f3
+                    dx3b = (km * (u_r - ke * n2) / R - Tse) / J1 - e3
+                else:
+                    dx3a = dx3b = 0.0
+                for a2, a3, c0, cM, tol, guard in md.t_guards:
+                    g0 = a2 * x2a + a3 * x3a + c0 + cM * M_load
+                    if g0 < -tol:
+                        at_start = True
+                        break
+                    g1 = a2 * x2b + a3 * x3b + c0 + cM * M_load
+                    r0, r1 = a2 * dx2a + a3 * dx3a, a2 * dx2b + a3 * dx3b
+                    if g1 < -tol or (r0 < 0.0 < r1 and _hermite_min(g0, g1, r0, r1, tau) < _DIP_MARGIN * (
+                            abs(g0) + abs(g1) + (abs(r0) + abs(r1)) * tau)):
+                        found = [*(found or ()), (guard, g0, g1, r0, r1)]
+
+            if at_start:
+                t_event = 0.0
+            elif found is None:
+                q1, w1, q2, w2 = n1, n2, n3, n4
+                t = h if tau == h - t else t + tau
+                continue
+            else:
+                f1 = (km * (u_r - ke * w1) / R - Ts) / J1
+                t_event, coeffs = self._locate(md, (q1, w1, q2, w2), (w1, f1, w2 if sliding else 0.0, f3), tau,
+                                               found, coeffs)
+                if t_event is None:  # a dip that does not reach the boundary
+                    q1, w1, q2, w2 = n1, n2, n3, n4
+                    t = h if tau == h - t else t + tau
+                    continue
+                if t_event == tau:
+                    q1, w1, q2, w2 = n1, n2, n3, n4
+                else:
+                    q1, w1, q2, w2 = self._taylor_state(coeffs, (q1, w1, q2, w2), t_event)
+            t += t_event
+            mode, (q1, w1, q2, w2) = self._select(q1, w1, q2, w2, u_r, M_load)
+            md = self._modes.get(mode) or self._mode(mode)
+            events += 1
+            if events > MAX_EVENTS:
+                raise ValueError(f"more than {MAX_EVENTS} mode changes in one step (mode chatter near {mode})")
+        s = _new_object(DriveState)
+        s.x, s.mode, s._y = (q1, w1, q2, w2), md.mode, None
+        return s, events
+
+    def _advance_general(self, state: DriveState, u_a: float, M_load: float, h: float) -> tuple[DriveState, int]:
+        """:meth:`advance` for any model (the smooth ones: RK4 flow), on numpy arrays."""
         p = self.p
         u_r = motor_voltage(u_a, p)
         w = np.array([u_r, M_load, 1.0])

@@ -171,3 +171,138 @@ def test_parameter_problems_name_the_variable():
     text = " ".join(probs)
     assert "J1 = 0.0" in text and "delta = -0.1" in text and "R = nan" in text
     assert physics.parameter_problems(P) == []
+
+
+# -- the scalar fast path of the affine models against the numpy definitions
+
+AFFINE_PARAMS = [P, DriveParameters(d_shaft=0.01, d_load=1e-4)]
+
+
+def _affine_modes(p: DriveParameters):
+    contacts = (0, 1, -1, 2, -2) if p.d_shaft > 0 else (0, 1, -1)
+    return [(c, f) for c in contacts for f in (0, 1, -1)]
+
+
+def _random_states(rng, n):
+    """States near and away from every boundary: the gap edges, ω2 = 0, the bands."""
+    for _ in range(n):
+        q2 = float(rng.uniform(-300, 300))
+        x2 = float(rng.choice([rng.uniform(-0.05, 0.05), P.delta, -P.delta, P.delta + P.alpha / P.C]))
+        x2 += float(rng.choice([0.0, 1e-13, -1e-13, 3e-12, -3e-12, 1e-6]))
+        w2 = float(rng.choice([0.0, 0.0, 1e-11, -1e-11, rng.normal() * 30]))
+        w1 = w2 + float(rng.choice([0.0, rng.normal() * 5]))
+        yield (q2 + x2, w1, q2, w2), float(rng.uniform(-10, 10)), float(rng.choice([0.0, 0.03, -0.06]))
+
+
+@pytest.mark.parametrize("p", AFFINE_PARAMS)
+def test_scalar_rhs_and_guards_match_the_numpy_definitions(p):
+    from plant_fmu.hybrid import guards, mode_rhs
+
+    integ = DriveIntegrator(p)
+    rng = np.random.default_rng(7)
+    for x, u_a, M_load in _random_states(rng, 300):
+        y = np.array(x)
+        u_r = physics.motor_voltage(u_a, p)
+        for mode in _affine_modes(p):
+            f = integ._rhs(*mode, *x, u_r, M_load)
+            assert f == tuple(mode_rhs(y, mode, u_r, M_load, p))  # same operations: bit for bit
+            g, rows, tols = guards(y, mode, M_load, p)
+            scalar = integ._mode(mode).guards
+            assert [s[5] for s in scalar] == list(tols)
+            x2, x3 = x[0] - x[2], x[1] - x[3]
+            for (a2, a3, aw, c0, cM, _), gi, row in zip(scalar, g, rows, strict=True):
+                assert a2 * x2 + a3 * x3 + aw * x[3] + c0 + cM * M_load == pytest.approx(gi, rel=1e-12, abs=1e-13)
+                rate = a2 * (f[0] - f[2]) + a3 * (f[1] - f[3]) + aw * f[3]
+                assert rate == pytest.approx(row @ np.array(f), rel=1e-12, abs=1e-9)
+
+
+@pytest.mark.parametrize("p", AFFINE_PARAMS)
+def test_scalar_select_mode_matches_select_mode(p):
+    from plant_fmu.hybrid import select_mode
+
+    integ = DriveIntegrator(p)
+    rng = np.random.default_rng(8)
+    for x, u_a, M_load in _random_states(rng, 2000):
+        u_r = physics.motor_voltage(u_a, p)
+        mode, y = select_mode(np.array(x), u_r, M_load, p)
+        assert integ._select(*x, u_r, M_load) == (mode, tuple(y))
+        # the shortcut at the start of a stuck step decides as select_mode does, whatever the stuck mode
+        for stuck in (m for m in _affine_modes(p) if m[1] == 0):
+            assert integ._reselect_stuck(stuck, *x, u_r, M_load) == (mode, tuple(y))
+
+
+def test_drive_state_pickles_small_and_y_is_a_read_only_view_of_x():
+    import pickle
+
+    state = DriveIntegrator(P).initial_state([0.1, 2.0, 0.05, 0.0], 1.0, 0.0)
+    assert isinstance(state.y, np.ndarray) and state.y.tolist() == list(state.x)
+    with pytest.raises(ValueError):
+        state.y[0] = 1.0
+    blob = pickle.dumps(state)
+    assert len(blob) < 200
+    back = pickle.loads(blob)
+    assert back.x == state.x and back.mode == state.mode
+
+
+def test_fast_path_agrees_with_the_numpy_event_loop():
+    # The numpy loop (matrix exponential by scaling and squaring on the angles, events on expm)
+    # is what the affine models ran before; its rounding error grows to ~1e-9 over 10 s.
+    fast = DriveIntegrator(P)
+    slow = DriveIntegrator(P)
+    slow._fast = False
+    a, b = fast.initial_state(np.zeros(4), 5.0, 0.0), slow.initial_state(np.zeros(4), 5.0, 0.0)
+    for k in range(1500):
+        u = profile_u(k * 1e-3 + 0.7)
+        (a, ea), (b, eb) = fast.advance(a, u, 0.01, 1e-3), slow.advance(b, u, 0.01, 1e-3)
+        assert a.mode == b.mode and ea == eb
+    assert np.max(np.abs(a.y - b.y)) < 1e-9
+
+
+def test_agrees_with_a_40_digit_reference_of_the_same_automaton():
+    """Rounding only: the same event logic run in mpmath (40 digits, exact propagators).
+
+    The integrator stays within ~1e-11 of it; the former one, which applied its propagator to
+    the absolute angles, drifted to 7e-10 by t = 2 s on this profile.
+    """
+    mp = pytest.importorskip("mpmath")
+    from plant_fmu import hybrid
+
+    class Reference(DriveIntegrator):
+        def __init__(self, p):
+            super().__init__(p)
+            for k in ("_C", "_delta", "_alpha", "_km", "_ke", "_R", "_J1", "_J2", "_ka", "_u_max", "_d_shaft",
+                      "_d_load"):
+                setattr(self, k, mp.mpf(getattr(self, k)))
+            self._consts = tuple(mp.mpf(c) for c in self._consts)
+
+        def _propagator(self, md, tau):
+            A, B = self._system(md.mode)
+            M = mp.matrix(7, 7)
+            for i in range(4):
+                for j in range(4):
+                    M[i, j] = mp.mpf(A[i, j]) * tau
+                for j in range(3):
+                    M[i, 4 + j] = mp.mpf(B[i, j]) * tau
+            E = mp.expm(M)
+            md.props[tau] = tuple([E[i, j] for i in range(4) for j in range(4)]
+                                  + [E[i, 4 + j] for i in range(4) for j in range(3)])
+            return md.props[tau]
+
+        @staticmethod
+        def _root_closing(fun, lo, hi, xtol):
+            return DriveIntegrator._root_closing(fun, lo, hi, xtol * 1e-12)
+
+    with mp.workdps(40):
+        eps, hybrid._TAYLOR_EPS = hybrid._TAYLOR_EPS, mp.mpf(2) ** -135
+        try:
+            ref = Reference(P)
+            s = ref.initial_state(np.zeros(4), profile_u(0.0), 0.0)
+            y_ref = [s.x]
+            for k in range(2500):
+                s, _ = ref.advance(s, profile_u(k * 1e-3), 0.0, 1e-3)
+                y_ref.append(s.x)
+        finally:
+            hybrid._TAYLOR_EPS = eps
+        y_ref = np.array(y_ref, dtype=float)
+    _, y, _ = run(P, 1e-3, 2.5, profile_u)
+    assert np.max(np.abs(y - y_ref)) < 1e-10
