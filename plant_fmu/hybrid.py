@@ -349,6 +349,7 @@ class _AffineMode:
         self.cd = self.contact * p.delta
         self.Mf = self.friction * p.alpha
         self.A: tuple[float, ...] = tuple(A.ravel().tolist())
+        assert self.A[0:4] == (0.0, 1.0, 0.0, 0.0) and self.A[8:12] == (0.0, 0.0, 0.0, float(self.friction != 0))
         self.guards = _affine_guards(mode, p)
         # The same guards sorted by what they read, for the step without event (terms with a zero
         # coefficient left out: same values). On the twist only: (a2, c0, tol, guard); on ω2 only
@@ -622,13 +623,15 @@ class DriveIntegrator:
         makes the truncation relative to the state's change below 2^-60 (see the piece bound).
         """
         n = _taylor_degree(md.norm * tau)
-        a00, a01, a02, a03, a10, a11, a12, a13, a20, a21, a22, a23, a30, a31, a32, a33 = md.A
+        _, _, _, _, a10, a11, a12, a13, _, _, _, _, a30, a31, a32, a33 = md.A
+        sliding = md.friction != 0
         v0, v1, v2, v3 = f
         c0, c1, c2, c3 = [v0], [v1], [v2], [v3]
         for k in range(2, n + 1):
-            v0, v1, v2, v3 = (((a00 * v0 + a02 * v2) + (a01 * v1 + a03 * v3)) / k,
+            # rows 0 and 2 of A are dq1/dt = ω1 and dq2/dt = ω2 (0 when stuck), see _AffineMode
+            v0, v1, v2, v3 = (v1 / k,
                               ((a10 * v0 + a12 * v2) + (a11 * v1 + a13 * v3)) / k,
-                              ((a20 * v0 + a22 * v2) + (a21 * v1 + a23 * v3)) / k,
+                              v3 / k if sliding else 0.0,
                               ((a30 * v0 + a32 * v2) + (a31 * v1 + a33 * v3)) / k)
             c0.append(v0)
             c1.append(v1)
