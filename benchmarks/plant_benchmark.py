@@ -10,7 +10,8 @@ Two cases, both at h = 1 ms with u_a (and M_load = 0) held over each step:
   phases, about 240 events.
 
 Each is timed on ``DriveIntegrator.advance`` (plain Python) and on ``DrivePlant.fmu`` through
-fmpy (``setReal`` of u_a + ``doStep``), for the current tree ("after") and for the commit
+fmpy (``setReal`` of u_a + ``doStep``; for (a) also ``doStep`` alone, whose excess over the
+plain figure is the FMI crossing), for the current tree ("after") and for the commit
 ``--before`` ("before": its hybrid.py is loaded from git, its FMU built from ``git archive``
 into a temporary folder). Runs are interleaved before/after and the medians printed; the
 machine may be shared, so compare figures of one run only. Each FMU is timed in its own
@@ -141,6 +142,10 @@ def fmu_worker(path: str) -> dict[str, float]:
         fmu.setReal(ref, [CONST_U])
         fmu.doStep(k * H, H)
     out["const"] = (time.perf_counter() - t0) / CONST_STEPS * 1e6
+    t0 = time.perf_counter()  # the same without setReal: the doStep crossing alone
+    for k in range(CONST_SETTLE + CONST_STEPS, CONST_SETTLE + 2 * CONST_STEPS):
+        fmu.doStep(k * H, H)
+    out["const_dostep"] = (time.perf_counter() - t0) / CONST_STEPS * 1e6
     fmu.terminate()
     fmu.freeInstance()
 
@@ -206,17 +211,18 @@ def main() -> None:
                 times.setdefault((case, name), []).append(us)
                 events[case, name] = ev
             fmu = fmu_run(path)
-            times.setdefault(("(a) constant speed, fmpy doStep", name), []).append(fmu["const"])
-            times.setdefault(("(b) reversing profile, fmpy doStep", name), []).append(fmu["profile"])
+            times.setdefault(("(a) constant speed, fmpy setReal + doStep", name), []).append(fmu["const"])
+            times.setdefault(("(a) constant speed, fmpy doStep alone", name), []).append(fmu["const_dostep"])
+            times.setdefault(("(b) reversing profile, fmpy setReal + doStep", name), []).append(fmu["profile"])
     tmp.cleanup()
 
     names = list(versions)
     print(f"\nµs per step at h = 1 ms, median of {args.runs} runs"
           + (f" (before = {args.before[:10]})" if "before" in versions else "") + ":")
-    print(f"  {'':40s}" + "".join(f"{n:>10s}" for n in names) + ("   speed-up" if len(names) == 2 else ""))
+    print(f"  {'':46s}" + "".join(f"{n:>10s}" for n in names) + ("   speed-up" if len(names) == 2 else ""))
     for case in dict.fromkeys(c for c, _ in times):
         med = [statistics.median(times[case, n]) for n in names]
-        line = f"  {case:40s}" + "".join(f"{m:10.1f}" for m in med)
+        line = f"  {case:46s}" + "".join(f"{m:10.1f}" for m in med)
         if len(med) == 2:
             line += f"   {med[0] / med[1]:7.1f}x"
         print(line)
