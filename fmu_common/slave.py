@@ -97,9 +97,22 @@ class _Setter:
 
     name: str
     modes: frozenset[str]  # FMI modes in which it may be set
-    rule: rules.Range | frozenset[int] | None
+    check: Callable[[Any], str | None] | None  # why a value is refused (None: admissible)
     parameter: bool
     refusal: str  # why it cannot be set in the other modes
+
+
+def _finite(value: float) -> str | None:
+    # v - v is 0.0 for every finite float, NaN for ±inf and NaN: one operation on the hot path
+    return None if value - value == 0.0 else "must be a finite number"
+
+
+def _checker(kind: str, rule: rules.Range | frozenset[int] | None) -> Callable[[Any], str | None] | None:
+    if kind == "Real" and rule is None:
+        return _finite
+    if kind in ("Real", "Integer") and rule is not None:
+        return lambda value: rules.value_problem(value, rule)
+    return None
 
 
 class DriveSlave(Fmi2Slave):
@@ -351,8 +364,8 @@ class DriveSlave(Fmi2Slave):
                 modes, refusal = _BEFORE_STEPPING, "is a fixed parameter and cannot change after initialization"
             else:
                 modes, refusal = _BEFORE_STEPPING | {STEPPING}, "cannot be set after fmi2Terminate"
-            setters[kind][vr] = _Setter(var.name, modes, info.rule, var.causality == Fmi2Causality.parameter,
-                                        refusal)
+            setters[kind][vr] = _Setter(var.name, modes, _checker(kind, info.rule),
+                                        var.causality == Fmi2Causality.parameter, refusal)
         self._fmi_setters = setters
         self._fmi_getters = getters
         return getters
@@ -377,7 +390,8 @@ class DriveSlave(Fmi2Slave):
 
     def get_real(self, vrs: list[int]) -> list[float]:
         values = self._get(vrs, "Real", 0.0)
-        if not all(map(math.isfinite, values)):  # an overflow is an error, not a silent value
+        total = sum(values)
+        if total - total != 0.0 and not all(map(math.isfinite, values)):  # an overflow is an error
             bad = [(vr, v) for vr, v in zip(vrs, values, strict=True) if not math.isfinite(v)]
             self.error("getReal: " + ", ".join(f"{self.vars[vr].name} = {v!r}" for vr, v in bad)
                        + " is not finite (the model overflowed with these parameters or inputs)")
@@ -400,8 +414,8 @@ class DriveSlave(Fmi2Slave):
             self._tables()
         table = self._fmi_setters[kind]
         mode = self.fmi_mode
-        changed: list[tuple[str, Any]] = []
-        parameters = False
+        state = self.__dict__
+        changed: list[tuple[str, Any]] = []  # parameters set, with their old values
         for vr, value in zip(vrs, values, strict=False):
             entry = table.get(vr)
             if entry is None:
@@ -411,22 +425,19 @@ class DriveSlave(Fmi2Slave):
             if mode not in entry.modes:
                 self.error(f"set{kind}: {name} {entry.refusal} (in {mode}; ignored)")
                 continue
-            if kind != "Boolean" and (entry.rule is not None or kind == "Real"):
-                why = rules.value_problem(value, entry.rule)
+            if entry.check is not None:
+                why = entry.check(value)
                 if why:
-                    self.error(f"set{kind}: refused {name} = {value!r}: {name} {why}; kept {getattr(self, name)!r}")
+                    self.error(f"set{kind}: refused {name} = {value!r}: {name} {why}; kept {state[name]!r}")
                     continue
-            changed.append((name, getattr(self, name)))
-            setattr(self, name, value)
-            parameters = parameters or entry.parameter
-        if not changed:
-            return
-        if parameters:
+            if entry.parameter:
+                changed.append((name, state[name]))
+            state[name] = value
+        self._now.clear()
+        if changed:
             self.clear_caches()
             if mode == STEPPING:
                 self._check_constraints(kind, changed)
-        else:
-            self._now.clear()
 
     def _check_constraints(self, kind: str, changed: list[tuple[str, Any]]) -> None:
         names = {n for n, _ in changed}

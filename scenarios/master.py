@@ -320,7 +320,7 @@ class Master:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _initialize(self, params: dict[str, Any], step_ops: list, values: dict) -> None:
+    def _initialize(self, params: dict[str, Any], propagate: Callable[[], None]) -> None:
         by_comp: dict[str, tuple[list, list]] = defaultdict(lambda: ([], []))
         for ref, value in params.items():
             comp, var = _split(ref)
@@ -339,9 +339,7 @@ class Master:
                     for j, k in enumerate(idx):
                         buf[j] = vals[k]
                     self._call(comp, f"setting {[names[k] for k in idx]}", f(comp.c, vrs, n, buf))
-        # Initial values of the connected inputs, in the same order as a Gauss-Seidel step.
-        for op in step_ops:
-            op()
+        propagate()  # initial values of the connected inputs, in the order of a Gauss-Seidel step
         for comp in self.components.values():
             leave = self._function(comp, "fmi2ExitInitializationMode", [fmi2Component])
             status = leave(comp.c)
@@ -352,54 +350,31 @@ class Master:
         comps = self.components
         jacobi = self.ordering == "jacobi"
         # Values: each read lands in a ctypes array; a set copies from there (a delayed one
-        # through a ring of the last N + 1 values).
-        gs_ops: list[Callable[[], None]] = []
-        cell: dict[tuple[str, str], tuple[Any, int]] = {}  # (comp, var) -> (buffer, index) of its last read
+        # through a ring of the last N + 1 values). An op is ("get" | "set", comp, batches).
+        cell: dict[tuple[str, str], tuple[Any, int]] = {}  # (comp, var) -> (array, index) of its last read
+        rings: dict[tuple[str, str], deque] = {}
 
-        def getter(comp: Component, names: list[str]) -> Callable[[], None]:
+        def getter(comp: Component, names: list[str]) -> tuple:
             batches = self._batch(comp, names, False)
             for _f, _vrs, _n, buf, idx, _s in batches:
                 for j, k in enumerate(idx):
                     cell[(comp.name, names[k])] = (buf, j)
-            c = comp.c
-            calls = [(f, vrs, n, buf, s) for f, vrs, n, buf, _idx, s in batches]
+            return ("get", comp, [(f, vrs, n, buf, f"fmi2Get{s} {[names[k] for k in idx]}", [])
+                                  for f, vrs, n, buf, idx, s in batches])
 
-            def get() -> None:
-                for f, vrs, n, buf, s in calls:
-                    if f(c, vrs, n, buf) > _WARNING:
-                        raise self._failure(comp, f"fmi2Get{s} {names}")
-            return get
-
-        rings: dict[tuple[str, str], deque] = {}
-
-        def setter(comp: Component, names: list[str]) -> Callable[[], None]:
-            batches = self._batch(comp, names, True)
-            c = comp.c
-            plans = []
-            for f, vrs, n, buf, idx, s in batches:
+        def setter(comp: Component, names: list[str]) -> tuple:
+            parts = []
+            for f, vrs, n, buf, idx, s in self._batch(comp, names, True):
                 copies = []
                 for j, k in enumerate(idx):
                     dst = (comp.name, names[k])
                     src_buf, src_i = cell[self._source[dst]]
-                    delay = self.delays.get(dst, 0)
-                    if delay:
-                        rings[dst] = ring = deque(maxlen=delay + 1)
-                        copies.append((j, src_buf, src_i, ring))
-                    else:
-                        copies.append((j, src_buf, src_i, None))
-                plans.append((f, vrs, n, buf, s, copies))
-
-            def set_() -> None:
-                for f, vrs, n, buf, s, copies in plans:
-                    for j, src_buf, src_i, ring in copies:
-                        if ring is None:
-                            buf[j] = src_buf[src_i]
-                        else:
-                            ring.append(src_buf[src_i])
-                            buf[j] = ring[0]
-                    if f(c, vrs, n, buf) > _WARNING:
-                        raise self._failure(comp, f"fmi2Set{s} {names}")
-            return set_
+                    ring = None
+                    if self.delays.get(dst, 0):
+                        ring = rings[dst] = deque(maxlen=self.delays[dst] + 1)
+                    copies.append((j, src_buf, src_i, ring))
+                parts.append((f, vrs, n, buf, f"fmi2Set{s} {[names[k] for k in idx]}", copies))
+            return ("set", comp, parts)
 
         # Recorded signals ride on the plan's reads where their value there is final for t_k.
         late_inputs = {comp: set(sets) for comp, sets, gets in self._plan if not gets}
@@ -424,37 +399,36 @@ class Master:
             else:
                 extra_end[comp].append(var)
 
-        jacobi_gets: list[Callable[[], None]] = []
-        if jacobi:  # every read at once, the recorded signals with them
+        if jacobi:  # every read at once, the recorded signals with them; then every set
             names_by_comp: dict[str, list[str]] = defaultdict(list)
             for comp, _sets, gets in self._plan:
                 names_by_comp[comp] += gets
             for comp, names in extra_end.items():
                 names_by_comp[comp] += names
-            jacobi_gets = [getter(comps[c], names) for c, names in names_by_comp.items() if names]
+            evaluate = [getter(comps[c], names) for c, names in names_by_comp.items() if names]
+            transfer = [setter(comps[c], sets) for c, sets, _ in self._plan if sets]
         else:
+            evaluate, transfer = [], []
             for i, (comp, sets, gets) in enumerate(self._plan):
                 if sets:
-                    gs_ops.append(setter(comps[comp], sets))
+                    evaluate.append(setter(comps[comp], sets))
                 names = gets + extra_now.get(i, [])
                 if names:
-                    gs_ops.append(getter(comps[comp], names))
-            gs_ops += [getter(comps[comp], names) for comp, names in extra_end.items()]
-        jacobi_sets = [setter(comps[c], sets) for c, sets, _ in self._plan if sets] if jacobi else []
+                    evaluate.append(getter(comps[comp], names))
+            evaluate += [getter(comps[comp], names) for comp, names in extra_end.items()]
         sources = [cell[r] for r in rec_refs]  # where each recorded value is read, every step
         # Gauss-Seidel's initialization order for the connected inputs, also under Jacobi
-        init_ops = gs_ops if not jacobi else self._init_ops(getter, setter)
-        # Rings start full of the initialization value (filled below, after the initialization's reads).
-        self._initialize(params, init_ops, cell)
+        init = self._compile(evaluate if not jacobi else self._init_ops(getter, setter))
+        self._initialize(params, init)
+        # Rings start full of the initialization value.
         for dst, ring in rings.items():
             src_buf, src_i = cell[self._source[dst]]
             ring.clear()
             ring.extend([src_buf[src_i]] * (ring.maxlen - 1))
+        evaluate_now, transfer_now = self._compile(evaluate), self._compile(transfer)
+        do_steps = self._compile_steps()
+        read_record = self._compile_record(sources)
 
-        do_steps = []
-        for comp in comps.values():
-            f = self._function(comp, "fmi2DoStep", [fmi2Component, ctypes.c_double, ctypes.c_double, ctypes.c_int])
-            do_steps.append((f, comp.c, comp))
         n_rows = n_steps // stride + 1 + (1 if n_steps % stride else 0)
         rows = np.empty((n_rows, len(record)))
         times = np.empty(n_rows)
@@ -464,18 +438,16 @@ class Master:
         # doStep size of t_{k+1} - t_k (which varies by an ulp), when h is a whole number of ns.
         step_ns = round(step * 1e9)
         ns_grid = (jacobi and self.jacobi_time_grid == "ns" and step_ns >= 1 and abs(step * 1e9 - step_ns) < 1e-3)
-        evaluate = jacobi_gets if jacobi else gs_ops
         stopped = None
         row = 0
         check_every = 256  # rows checked for divergence at once
         try:
             for k in range(n_steps + 1):
                 t = (k * step_ns) / 1e9 if ns_grid else k * step
-                for op in evaluate:
-                    op()
+                evaluate_now()
                 if k % stride == 0 or k == n_steps:
                     times[row] = t
-                    rows[row] = [buf[i] for buf, i in sources]
+                    rows[row] = read_record()
                     row += 1
                     if row % check_every == 0:
                         stopped, row = self._diverged(times, rows, row, check_every, record, limit)
@@ -483,19 +455,70 @@ class Master:
                             break
                 if k == n_steps:
                     break
-                for op in jacobi_sets:
-                    op()
-                h = ((k + 1) * step_ns) / 1e9 - t if ns_grid else step
-                for f, c, comp in do_steps:
-                    if f(c, t, h, 1) > _WARNING:
-                        raise self._failure(comp, f"doStep failed at t = {t:.3f} s")
+                transfer_now()
+                do_steps(t, ((k + 1) * step_ns) / 1e9 - t if ns_grid else step)
         except MasterError as exc:  # an FMU refused: the run ends here, with what it recorded
             stopped = str(exc)
         diverged, row = self._diverged(times, rows, row, row % check_every or check_every, record, limit)
         return RunResult(times[:row].copy(), {r: rows[:row, i].copy() for i, r in enumerate(record)},
                          diverged or stopped)
 
-    def _init_ops(self, getter, setter) -> list[Callable[[], None]]:
+    # ------------------------------------------------------------------ compiled steps
+    # The per-step work is generated as straight-line Python (as namedtuple does): no loops,
+    # no tuple unpacking, each ctypes array and function a local name.
+    def _compile(self, ops: list[tuple]) -> Callable[[], None]:
+        names: dict[int, str] = {}
+        env: dict[str, Any] = {"fail": self._failure, "W": _WARNING}
+
+        def name(obj: Any, prefix: str) -> str:
+            if id(obj) not in names:
+                names[id(obj)] = f"{prefix}{len(names)}"
+                env[names[id(obj)]] = obj
+            return names[id(obj)]
+
+        lines = []
+        for _kind, comp, parts in ops:
+            c, k = name(comp.c, "c"), name(comp, "comp")
+            for f, vrs, n, buf, what, copies in parts:
+                b = name(buf, "b")
+                for j, src_buf, src_i, ring in copies:
+                    src = name(src_buf, "b")
+                    if ring is None:
+                        lines.append(f"    {b}[{j}] = {src}[{src_i}]")
+                    else:
+                        r = name(ring, "r")
+                        lines.append(f"    {r}.append({src}[{src_i}]); {b}[{j}] = {r}[0]")
+                lines.append(f"    if {name(f, 'f')}({c}, {name(vrs, 'v')}, {n}, {b}) > W: "
+                             f"raise fail({k}, {what!r})")
+        return self._function_of(env, lines or ["    pass"], "")
+
+    def _compile_steps(self) -> Callable[[float, float], None]:
+        env: dict[str, Any] = {"fail": self._failure, "W": _WARNING}
+        lines = []
+        for i, comp in enumerate(self.components.values()):
+            env[f"d{i}"] = self._function(comp, "fmi2DoStep",
+                                          [fmi2Component, ctypes.c_double, ctypes.c_double, ctypes.c_int])
+            env[f"c{i}"], env[f"comp{i}"] = comp.c, comp
+            lines.append(f"    if d{i}(c{i}, t, h, 1) > W: raise fail(comp{i}, f'doStep failed at t = {{t:.3f}} s')")
+        return self._function_of(env, lines, "t, h")
+
+    def _compile_record(self, sources: list[tuple[Any, int]]) -> Callable[[], tuple]:
+        env: dict[str, Any] = {}
+        names: dict[int, str] = {}
+        items = []
+        for buf, i in sources:
+            names.setdefault(id(buf), f"b{len(names)}")
+            env[names[id(buf)]] = buf
+            items.append(f"{names[id(buf)]}[{i}]")
+        return self._function_of(env, [f"    return ({', '.join(items)}{',' if len(items) == 1 else ''})"], "")
+
+    @staticmethod
+    def _function_of(env: dict[str, Any], lines: list[str], args: str) -> Callable:
+        source = f"def generated({args}):\n" + "\n".join(lines) + "\n"
+        exec(compile(source, "<master step>", "exec"), env)  # noqa: S102 - code built above from our own names
+        return env["generated"]
+
+    def _init_ops(self, getter, setter) -> list[tuple]:
         """Under Jacobi: a Gauss-Seidel pass for the initialization, into the same value cells."""
         ops = []
         for comp, sets, gets in self._plan:
