@@ -38,6 +38,7 @@ import ctypes
 import hashlib
 import math
 import shutil
+import time
 from collections import defaultdict, deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -271,12 +272,13 @@ class Master:
     # ------------------------------------------------------------------ run
     def run(self, stop_time: float, step: float = 1e-3, record: list[str] | None = None,
             output_interval: float | None = None, divergence_limit: float = 1e6,
-            parameters: dict[str, Any] | None = None) -> RunResult:
+            parameters: dict[str, Any] | None = None, time_steps: bool = False) -> RunResult:
         """Simulate from 0 to ``stop_time`` with communication step ``step`` and record signals.
 
         ``parameters`` (default: the master's) are the start values of this run. A
         non-finite or huge (> ``divergence_limit``) recorded value ends the run cleanly;
-        ``RunResult.stopped`` then says when and why.
+        ``RunResult.stopped`` then says when and why. With ``time_steps`` the wall time of
+        each component's doStep calls is added up: ``RunResult.extra["doStep_s"]``.
         """
         if not (math.isfinite(step) and step > 0):
             raise MasterError(f"step must be finite and > 0, got {step!r}")
@@ -299,7 +301,7 @@ class Master:
                 comp.fmu.instantiate(callbacks=self._callbacks, loggingOn=False)
                 comp.c = comp.fmu.component
                 instantiated.append(comp)
-            return self._simulate(n_steps, step, stride, record, rec_refs, divergence_limit, params)
+            return self._simulate(n_steps, step, stride, record, rec_refs, divergence_limit, params, time_steps)
         finally:
             for comp in instantiated:  # the libraries stay loaded for the next run
                 self._function(comp, "fmi2Terminate", [fmi2Component])(comp.c)
@@ -346,7 +348,7 @@ class Master:
             if status > _WARNING:
                 raise self._failure(comp, "refused its parameters at fmi2ExitInitializationMode")
 
-    def _simulate(self, n_steps, step, stride, record, rec_refs, limit, params) -> RunResult:
+    def _simulate(self, n_steps, step, stride, record, rec_refs, limit, params, time_steps) -> RunResult:
         comps = self.components
         jacobi = self.ordering == "jacobi"
         # Values: each read lands in a ctypes array; a set copies from there (a delayed one
@@ -426,7 +428,8 @@ class Master:
             ring.clear()
             ring.extend([src_buf[src_i]] * (ring.maxlen - 1))
         evaluate_now, transfer_now = self._compile(evaluate), self._compile(transfer)
-        do_steps = self._compile_steps()
+        step_times = [0.0] * len(comps)
+        do_steps = self._compile_steps(step_times if time_steps else None)
         read_record = self._compile_record(sources)
 
         n_rows = n_steps // stride + 1 + (1 if n_steps % stride else 0)
@@ -460,8 +463,9 @@ class Master:
         except MasterError as exc:  # an FMU refused: the run ends here, with what it recorded
             stopped = str(exc)
         diverged, row = self._diverged(times, rows, row, row % check_every or check_every, record, limit)
+        extra = {"doStep_s": dict(zip(comps, step_times, strict=True))} if time_steps else {}
         return RunResult(times[:row].copy(), {r: rows[:row, i].copy() for i, r in enumerate(record)},
-                         diverged or stopped)
+                         diverged or stopped, extra)
 
     # ------------------------------------------------------------------ compiled steps
     # The per-step work is generated as straight-line Python (as namedtuple does): no loops,
@@ -492,14 +496,18 @@ class Master:
                              f"raise fail({k}, {what!r})")
         return self._function_of(env, lines or ["    pass"], "")
 
-    def _compile_steps(self) -> Callable[[float, float], None]:
-        env: dict[str, Any] = {"fail": self._failure, "W": _WARNING}
+    def _compile_steps(self, totals: list[float] | None) -> Callable[[float, float], None]:
+        env: dict[str, Any] = {"fail": self._failure, "W": _WARNING, "clock": time.perf_counter, "acc": totals}
         lines = []
         for i, comp in enumerate(self.components.values()):
             env[f"d{i}"] = self._function(comp, "fmi2DoStep",
                                           [fmi2Component, ctypes.c_double, ctypes.c_double, ctypes.c_int])
             env[f"c{i}"], env[f"comp{i}"] = comp.c, comp
-            lines.append(f"    if d{i}(c{i}, t, h, 1) > W: raise fail(comp{i}, f'doStep failed at t = {{t:.3f}} s')")
+            call = f"d{i}(c{i}, t, h, 1)"
+            if totals is not None:  # timed: how long each component's steps take
+                lines.append(f"    s = clock(); status = {call}; acc[{i}] += clock() - s")
+                call = "status"
+            lines.append(f"    if {call} > W: raise fail(comp{i}, f'doStep failed at t = {{t:.3f}} s')")
         return self._function_of(env, lines, "t, h")
 
     def _compile_record(self, sources: list[tuple[Any, int]]) -> Callable[[], tuple]:

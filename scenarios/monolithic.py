@@ -1,9 +1,11 @@
-"""Monolithic reference of the closed loop: the plain functions stepped directly, no FMI.
+"""The closed loop without FMI: the FMUs' plain functions stepped directly.
 
 Same sampled-data semantics as the master's Gauss-Seidel ordering: at t_k the plant's
 outputs, then the reference, the PID and the backstepping outputs, then the switch; the
 applied command is held over [t_k, t_k + h] while the plant, the PID state and the
-estimates advance.
+estimates advance. It is the reference the master is checked against
+(``tests/test_master.py``) and the cost of the loop without the FMI plumbing
+(``benchmarks/cosim_benchmark.py``).
 """
 
 from __future__ import annotations
