@@ -21,7 +21,7 @@ Two laws are provided:
 * :func:`paper_law` -- the printed control law (38) and adaptation law (41), kept
   for comparison; it does *not* satisfy the Lyapunov identity (see README.md).
 
-Everything here is written with ``np.tanh`` and plain arithmetic (the only
+Everything here is written with :func:`tanh` and plain arithmetic (the only
 comparisons, in the projection, look at real parts) so that the laws accept
 complex arguments; the tests use this for complex-step differentiation along the
 dynamics.
@@ -37,6 +37,11 @@ from typing import NamedTuple
 import numpy as np
 
 from fmu_common import rig, rules
+
+
+def tanh(x: float | complex) -> float | complex:
+    """tanh of a float (math: fast, no numpy warning on overflow) or of a complex (complex-step tests)."""
+    return math.tanh(x) if type(x) is float else np.tanh(x)
 
 
 @dataclass(frozen=True)
@@ -287,9 +292,9 @@ def corrected_law(
     a, b = gains.a, gains.b
     th1, th2 = theta1_hat, theta2_hat
 
-    ta = np.tanh(a * x2)
+    ta = tanh(a * x2)
     sa = 1.0 - ta * ta  # sech²(a x2)
-    tb = np.tanh(b * x1)
+    tb = tanh(b * x1)
     sb = 1.0 - tb * tb  # sech²(b x1)
 
     # Step 1: α1 cancels the θ̂-part of z1' and adds the ẏd feed-forward.
@@ -432,9 +437,9 @@ def paper_law(
     a, b = gains.a, gains.b
     th1, th2 = theta1_hat, theta2_hat
 
-    ta = np.tanh(a * x2)
+    ta = tanh(a * x2)
     sa = 1.0 - ta * ta
-    tb = np.tanh(b * x1)
+    tb = tanh(b * x1)
     sb = 1.0 - tb * tb
 
     z1 = x1 - yd  # (11)
