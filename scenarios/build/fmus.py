@@ -10,7 +10,8 @@ Each FMU is built by pythonfmu, then post-processed once here:
   FMU's linux64 binary; pythonfmu's binary sits next to it (see the shim).
 * **reproducibility**: fixed zip timestamps and order; the GUID is a hash of
   the modelDescription (see ``fmu_common.slave``).
-* the FMU's readme goes to ``documentation/``, its run-time requirements to
+* the FMU's readme, followed by ``fmu_common/README.md`` (what the shared FMI layer
+  does), goes to ``documentation/``, its run-time requirements to
   ``resources/requirements.txt``.
 """
 
@@ -18,7 +19,6 @@ from __future__ import annotations
 
 import html
 import re
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -110,11 +110,15 @@ def compile_shim(out_dir: Path) -> Path:
     return out
 
 
+#: Appended to every FMU's readme in its documentation/: what the shared FMI layer does.
+COMMON_README = "fmu_common/README.md"
+
+
 def _documentation(spec: FmuSpec, into: Path) -> Path:
     docs = into / "documentation"
     docs.mkdir()
-    text = (ROOT / spec.readme).read_text()
-    shutil.copy(ROOT / spec.readme, docs / "README.md")
+    text = (ROOT / spec.readme).read_text().rstrip() + "\n\n" + (ROOT / COMMON_README).read_text()
+    (docs / "README.md").write_text(text)
     (docs / "index.html").write_text(
         f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{spec.model_identifier}</title></head>\n"
         f"<body><pre>{html.escape(text)}</pre></body></html>\n"
