@@ -9,10 +9,10 @@ pythonfmu 0.7 leaves gaps that this base class closes once:
   hash of the interface, so builds are reproducible.
 * **status**: its binary answers fmi2Fatal on any Python exception and
   fmi2Discard when ``do_step`` returns False; it cannot answer fmi2Error. The
-  slave records the worst status it logged and the build's status shim
-  (``status_shim.c``) reads it through :data:`STATUS_VR` after every call that
-  can fail. No exception ever leaves this class, so the host never sees a
-  Fatal for bad input.
+  slave writes the worst status of the current call into a word owned by the
+  build's status shim (``status_shim.c``), which returns it with the call.
+  No exception ever leaves the methods pythonfmu calls (see "native boundary"
+  below), so the host never sees a Fatal for bad input.
 * **state**: its get/set FMU state saves only registered variables. Here the
   whole instance state (integrator, modes, held inputs, time) is saved.
 
@@ -23,8 +23,11 @@ Subclasses declare variables with :meth:`add`, implement
 from __future__ import annotations
 
 import copy
+import ctypes
 import dataclasses
+import functools
 import hashlib
+import inspect
 import math
 import pickle
 import uuid
@@ -33,14 +36,15 @@ from dataclasses import dataclass
 from typing import Any
 from xml.etree.ElementTree import Element, SubElement, tostring
 
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
 from .units import UNITS
 
-#: Reserved value reference, not in any modelDescription, through which the
-#: status shim reads (and clears) the worst status of the last call.
-STATUS_VR = 2147480000
+#: Reserved value reference, not in any modelDescription (must match status_shim.c): right after
+#: fmi2Instantiate and fmi2Reset the status shim sets it, through fmi2SetString, to the address
+#: (hex text) of the status word it keeps for the instance. See the "native boundary" section.
+STATUS_WORD_VR = 2147480001
 
 _BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 _CAUSALITY = {c.name: c for c in Fmi2Causality}
@@ -49,7 +53,7 @@ _INITIAL = {i.name: i for i in Fmi2Initial}
 # pythonfmu's own bookkeeping: not model state.
 _NOT_STATE = frozenset(
     {"vars", "log_queue", "instance_name", "resources", "visible", "guid", "author", "license",
-     "version", "copyright", "modelName", "description", "default_experiment", "_meta", "_status"}
+     "version", "copyright", "modelName", "description", "default_experiment", "_meta", "_status_word"}
 )
 
 
@@ -85,7 +89,7 @@ class DriveSlave(Fmi2Slave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._meta: dict[str, VariableInfo] = {}
-        self._status = Fmi2Status.ok
+        self._status_word = ctypes.c_int(Fmi2Status.ok)  # replaced by the shim's word (set_string)
         self.initialized = False
         self.failed_reason = ""
         self.time = 0.0
@@ -191,11 +195,24 @@ class DriveSlave(Fmi2Slave):
         """
         raise NotImplementedError
 
-    # ------------------------------------------------------------------ status
+    # ================================================================== native boundary
+    # Everything the status shim (status_shim.c) and pythonfmu's binary rely on is in this section.
+    # * Status: the shim keeps one status word per instance, clears it before each FMI call and
+    #   returns the worse of it and the binary's status; error() writes it (no extra crossing).
+    # * No exception may leave a method pythonfmu calls: its binary answers fmi2Fatal and releases
+    #   the instance's Python objects once then, and once more at fmi2FreeInstance (a double
+    #   Py_DECREF: freed objects, heap corruption later). __init_subclass__ wraps every such entry
+    #   point; what escapes becomes an fmi2Error with a log line and a harmless answer (_BOUNDARY).
+    #   Wrong-type and unknown value references are refused per variable by _get and _set.
     def error(self, message: str) -> None:
         """Log ``message`` with fmi2Error and make the current FMI call return fmi2Error."""
         self.log(f"{self.instance_name}: {message}", Fmi2Status.error)
-        self._status = max(self._status, Fmi2Status.error)
+        self._status_word.value = max(self._status_word.value, Fmi2Status.error)
+
+    @property
+    def _status(self) -> Fmi2Status:
+        """Worst status recorded during the current FMI call (the shim clears the word before each)."""
+        return Fmi2Status(self._status_word.value)
 
     def _guard(self, what: str, call: Callable[[], Any]) -> Any:
         # Python exceptions must not reach pythonfmu's binary (fmi2Fatal, instance torn down).
@@ -204,6 +221,84 @@ class DriveSlave(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001 - every failure becomes an fmi2Error
             self.error(f"{what} failed: {type(exc).__name__}: {exc}")
             return None
+
+    def _get(self, vrs: list[int], kind: type, convert: Callable[[Any], Any], zero: Any) -> list[Any]:
+        # pythonfmu reads len(vrs) items of the exact Python type back: one per reference, always.
+        values = []
+        for vr in vrs:
+            var = self.vars.get(vr)
+            if not isinstance(var, kind):
+                what = "unknown value reference" if var is None else f"{var.name} is not a {kind.__name__} variable"
+                self.error(f"get{kind.__name__}: {what} ({vr})")
+                values.append(zero)
+                continue
+            try:
+                values.append(convert(var.getter()))
+            except Exception as exc:  # noqa: BLE001
+                self.error(f"get{kind.__name__}: {var.name} failed: {type(exc).__name__}: {exc}")
+                values.append(zero)
+        return values
+
+    def get_real(self, vrs: list[int]) -> list[float]:
+        return self._get(vrs, Real, float, 0.0)
+
+    def get_integer(self, vrs: list[int]) -> list[int]:
+        return self._get(vrs, Integer, int, 0)
+
+    def get_boolean(self, vrs: list[int]) -> list[bool]:
+        return self._get(vrs, Boolean, bool, False)
+
+    def get_string(self, vrs: list[int]) -> list[str]:
+        return self._get(vrs, String, str, "")
+
+    def set_string(self, vrs: list[int], values: list[str]) -> None:
+        if len(vrs) == 1 and vrs[0] == STATUS_WORD_VR:
+            self._status_word = ctypes.c_int.from_address(int(values[0], 16))
+            return
+        self._set(vrs, values, String, str)
+
+    #: The methods pythonfmu's binary calls, and what each answers when it raised anyway.
+    _BOUNDARY: dict[str, Callable[..., Any]] = {
+        **dict.fromkeys(("setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "terminate",
+                         "set_real", "set_integer", "set_boolean", "set_string", "_set_fmu_state",
+                         "_get_fmu_state"), lambda *args: None),
+        "do_step": lambda *args: False,
+        "get_real": lambda vrs: [0.0] * len(vrs),
+        "get_integer": lambda vrs: [0] * len(vrs),
+        "get_boolean": lambda vrs: [False] * len(vrs),
+        "get_string": lambda vrs: [""] * len(vrs),
+        # staticmethods, called on the class: no instance to log with; the shim refuses these answers
+        "_fmu_state_to_bytes": lambda state: b"",
+        "_fmu_state_from_bytes": lambda data: None,
+    }
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        for name, fallback in DriveSlave._BOUNDARY.items():
+            raw = inspect.getattr_static(cls, name)
+            static = isinstance(raw, staticmethod)
+            func = raw.__func__ if static else raw
+            if not getattr(func, "_never_raises", False):
+                guarded = DriveSlave._never_raising(func, fallback, static)
+                setattr(cls, name, staticmethod(guarded) if static else guarded)
+
+    @staticmethod
+    def _never_raising(func: Callable[..., Any], fallback: Callable[..., Any], static: bool) -> Callable[..., Any]:
+        @functools.wraps(func)
+        def entry(*args: Any) -> Any:
+            try:
+                return func(*args)
+            except BaseException as exc:  # noqa: BLE001 - even a KeyboardInterrupt would be a Fatal
+                if not static:
+                    try:
+                        args[0].error(f"{func.__name__} failed: {type(exc).__name__}: {exc}")
+                    except BaseException:  # noqa: BLE001, S110
+                        pass
+                return fallback(*args[0 if static else 1:])
+
+        entry._never_raises = True  # type: ignore[attr-defined]
+        return entry
+    # ============================================================== end of the native boundary
 
     # ------------------------------------------------------------------ FMI calls
     def setup_experiment(self, start_time: float, stop_time: float | None = None,
@@ -289,12 +384,6 @@ class DriveSlave(Fmi2Slave):
     def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
         self._set(vrs, values, Boolean, bool)
 
-    def get_integer(self, vrs: list[int]) -> list[int]:
-        if len(vrs) == 1 and vrs[0] == STATUS_VR:
-            status, self._status = self._status, Fmi2Status.ok
-            return [int(status)]
-        return super().get_integer(vrs)
-
     # ------------------------------------------------------------------ FMU state
     def _get_fmu_state(self) -> dict[str, Any]:
         # Attributes named _cache* are derived data (matrix exponentials, ...), not state.
@@ -330,6 +419,8 @@ class DriveSlave(Fmi2Slave):
     # ------------------------------------------------------------------ modelDescription
     def to_xml(self, model_options: dict[str, str] | None = None) -> Element:
         root = super().to_xml(model_options or {})
+        if self._status >= Fmi2Status.error:  # a start value could not be read (the getters do not raise)
+            raise RuntimeError("; ".join(m.msg for m in self.log_queue if m.status >= Fmi2Status.error))
         root.attrib.pop("generationDateAndTime", None)
         variables = list(self.vars.values())
         index = {v.name: i + 1 for i, v in enumerate(variables)}
