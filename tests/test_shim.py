@@ -1,0 +1,185 @@
+"""The native layer: the status shim (fmu_common/status_shim.c) and DriveSlave's native boundary.
+
+Wrong-type and unknown value references are fmi2Error (never Fatal: pythonfmu's Fatal path
+releases Python objects twice), the status word survives logging off, FMU states and fmi2Reset;
+many instances with errors in one process end cleanly; a C host thread keeps one Python thread
+state (no create/delete per call) and gives it back when it exits.
+"""
+
+from __future__ import annotations
+
+import math
+import pickle
+import re
+import shutil
+import subprocess
+import sys
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from fmpy.fmi1 import FMICallException
+
+from scenarios.build import FMUS
+from scenarios.libcosim_run import host_environment
+from tests.fmu_util import Instance
+
+ROOT = Path(__file__).resolve().parent.parent
+NAMES = [s.model_identifier for s in FMUS]
+ERROR, FATAL = 3, 4
+
+
+def status_of(call, *args) -> int:
+    try:
+        call(*args)
+    except FMICallException as exc:
+        return exc.status
+    return 0
+
+
+def _non_real(inst: Instance):
+    return next((v for v in inst.md.modelVariables if v.type != "Real"), None)
+
+
+def _real_output(inst: Instance):
+    return next(v for v in inst.md.modelVariables if v.type == "Real" and v.causality == "output")
+
+
+def _bad_calls(inst: Instance) -> list[tuple[str, Callable[[], object], str]]:
+    """(what, call, expected text in the log) for wrong-type and unknown references."""
+    fmu = inst.fmu
+    real = _real_output(inst)
+    other = _non_real(inst)
+    unknown = max(v.valueReference for v in inst.md.modelVariables) + 1000
+    calls = [
+        ("getReal(unknown)", lambda: fmu.getReal([unknown]), "unknown value reference"),
+        ("getInteger(Real)", lambda: fmu.getInteger([real.valueReference]), real.name),
+        ("getBoolean(Real)", lambda: fmu.getBoolean([real.valueReference]), real.name),
+        ("getString(Real)", lambda: fmu.getString([real.valueReference]), real.name),
+        ("getReal(ok, unknown)", lambda: fmu.getReal([real.valueReference, unknown]), "unknown value reference"),
+        ("setInteger(unknown)", lambda: fmu.setInteger([unknown], [1]), "is not a Integer"),
+        ("setString(Real)", lambda: fmu.setString([real.valueReference], ["x"]), "is not a String"),
+    ]
+    if other is not None:  # ReferenceGenerator has Real variables only
+        calls += [("getReal(non-Real)", lambda: fmu.getReal([other.valueReference]), other.name),
+                  ("setReal(non-Real)", lambda: fmu.setReal([other.valueReference], [1.0]), "is not a Real")]
+    return calls
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_wrong_type_and_unknown_references_are_errors_and_the_instance_stays_usable(fmus, name):
+    inst = Instance(fmus[name], f"refs_{name}")
+    inst.init()
+    out = _real_output(inst)
+    before = inst.fmu.getReal([out.valueReference])
+    for what, call, text in _bad_calls(inst):
+        status = status_of(call)
+        assert status == ERROR, (what, status)
+        assert inst.log and inst.log[-1][0] == ERROR and text in inst.log[-1][1], (what, inst.log[-1:])
+    assert inst.fmu.getReal([out.valueReference]) == before
+    for k in range(3):
+        inst.fmu.doStep(k * 1e-3, 1e-3)  # raises unless OK
+    assert all(math.isfinite(x) for x in inst.fmu.getReal([out.valueReference]))
+    inst.free()
+
+
+def test_bad_set_is_an_error_with_logging_off(fmus):
+    inst = Instance(fmus["ControlSwitch"], "quiet", logging_on=False)
+    inst.fmu.setDebugLogging(False, [])
+    inst.init()
+    inst.log.clear()
+    assert status_of(inst.fmu.setReal, [inst.vr["u"]], [1.0]) == ERROR  # an output
+    assert status_of(inst.fmu.setReal, [inst.vr["t_switch"]], [math.nan]) == ERROR
+    assert [s for s, _ in inst.log] == [ERROR, ERROR]  # errors pass the filter
+    assert "u is an output" in inst.log[0][1] and "t_switch" in inst.log[1][1]
+    assert status_of(inst.fmu.doStep, 0.0, 1e-3) == 0
+    inst.free()
+
+
+def test_status_word_is_not_in_the_fmu_state_and_survives_set_state_and_reset(fmus):
+    inst = Instance(fmus["ControlSwitch"], "state")
+    inst.init()
+    inst.fmu.doStep(0.0, 1e-3)
+    state = inst.fmu.getFMUstate()
+    blob = inst.fmu.serializeFMUstate(state)
+    saved = pickle.loads(blob)  # the FMU's modules are importable in this process
+    assert not any("status" in k for k in saved), sorted(saved)
+    inst.fmu.setFMUstate(inst.fmu.deSerializeFMUstate(blob))
+    other = _non_real(inst)
+    assert status_of(inst.fmu.getReal, [other.valueReference]) == ERROR
+    inst.fmu.freeFMUstate(state)
+    inst.fmu.reset()  # pythonfmu makes a new Python object: the shim hands it the word again
+    inst.init()
+    assert status_of(inst.fmu.getReal, [other.valueReference]) == ERROR
+    assert status_of(inst.fmu.doStep, 0.0, 1e-3) == 0
+    inst.free()
+
+
+def test_bytes_that_are_no_state_and_null_states_are_errors_not_fatal(fmus):
+    from fmpy.fmi2 import fmi2FMUstate
+
+    inst = Instance(fmus["ControlSwitch"], "bytes")
+    inst.init()
+    assert status_of(inst.fmu.deSerializeFMUstate, b"not a pickled state") == ERROR
+    assert "not a state serialized by this FMU" in inst.log[-1][1]
+    assert status_of(inst.fmu.setFMUstate, fmi2FMUstate()) == ERROR  # NULL
+    assert status_of(inst.fmu.serializeFMUstate, fmi2FMUstate()) == ERROR
+    assert "the FMU state is NULL" in inst.log[-1][1]
+    assert status_of(inst.fmu.doStep, 0.0, 1e-3) == 0
+    inst.free()
+
+
+def test_no_reserved_reference_in_the_model_descriptions(fmus):
+    from fmu_common.slave import STATUS_WORD_VR
+
+    for name in NAMES:
+        with zipfile.ZipFile(fmus[name]) as z:
+            assert str(STATUS_WORD_VR) not in z.read("modelDescription.xml").decode()
+    source = (ROOT / "fmu_common" / "status_shim.c").read_text()
+    assert re.search(rf"STATUS_WORD_VR = {STATUS_WORD_VR}u;", source)
+
+
+def test_many_instances_with_errors_in_one_process_exit_cleanly(fmus):
+    """200 instances with errors, the garbage collector run between them (pythonfmu's double
+    release of a Fatal instance's objects crashed this), FMU states on a long-lived one."""
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "stress_instances.py"), "probe",
+                           str(fmus["ControlSwitch"]), "-n", "200"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = proc.stdout.strip().splitlines()[-1]
+    assert "fatal" not in summary and "getReal(not Real):error" in summary, summary
+
+
+@pytest.fixture(scope="module")
+def c_host(tmp_path_factory):
+    if shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    exe = tmp_path_factory.mktemp("host") / "fmi_call_host"
+    subprocess.run(["gcc", "-O2", "-o", str(exe), str(ROOT / "benchmarks" / "fmi_call_host.c"), "-ldl",
+                    "-lpthread"], check=True)
+    return exe
+
+
+def test_c_host_thread_keeps_one_python_thread_state(fmus, c_host, tmp_path):
+    with zipfile.ZipFile(fmus["ControlSwitch"]) as z:
+        z.extractall(tmp_path)
+    inst = Instance(fmus["ControlSwitch"], "vr")
+    guid, vr = inst.md.guid, inst.vr["u"]
+    inst.free()
+    proc = subprocess.run([str(c_host), str(tmp_path), "ControlSwitch", guid, str(vr), "200", "3"],
+                          env=host_environment(), capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    figures = dict(re.findall(r"(\w+)=([\d.]+)", proc.stdout))
+    assert figures["kept_thread_state"] == "1", proc.stdout  # pythonfmu's Release did not delete it
+    # 50 threads made one call each and exited: their states were deleted with them
+    # (left: pythonfmu's own main thread state and this host's main thread).
+    assert int(figures["thread_states"]) <= 3, proc.stdout
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="no valgrind")
+def test_memcheck_finds_no_invalid_access(fmus):
+    """valgrind on a short probe: no invalid read or write, at exit either (pythonfmu's static
+    Python state was released twice at exit before the shim registered its finalizer)."""
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "stress_instances.py"), "memcheck",
+                           str(fmus["ControlSwitch"]), "-n", "5"], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
