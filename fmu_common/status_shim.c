@@ -15,8 +15,9 @@
  * answers fmi2Fatal), then releases them again at fmi2FreeInstance: a double Py_DECREF, freed
  * objects still referenced, heap corruption later (valgrind: invalid reads in the garbage
  * collector). So no exception may leave the slave's methods: DriveSlave guards them. What the shim
- * adds: a state deserialized to None (the slave could not read the bytes) and a serialized size of
- * 0 (the slave could not write them) are refused with fmi2Error.
+ * adds: a state deserialized to None (the slave could not read the bytes), a serialized size of 0
+ * (the slave could not write them) and NULL FMU states (pythonfmu would dereference them, or raise
+ * inside its binary) are refused with fmi2Error.
  *
  * Logging. pythonfmu's binary drops every message unless the host enabled debug logging. Errors
  * and warnings must reach the host whatever loggingOn says, so the shim instantiates the binary
@@ -42,7 +43,8 @@
  * __cxa_atexit): its control block is released a second time, a 128-byte block freed earlier
  * (valgrind: invalid read in finalizePythonInterpreter) that may belong to someone else by then
  * ("corrupted double-linked list" aborts at exit). Instances hold no reference to that state
- * (createInstance assigns it to a moved-from copy), so nothing the shim keeps alive helps. Instead,
+ * (createInstance stores it in its fmu_data after the instance took its copy), so nothing the shim
+ * keeps alive helps (the "parked instance" of the shim's earlier version did not). Instead,
  * right after loading the binary, the shim registers the binary's own finalizePythonInterpreter as
  * an exit handler: registered after the static destructor, it runs before it and empties the
  * shared_ptr, so the destructor and the unload hook both find it empty. The binary is loaded with
