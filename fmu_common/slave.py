@@ -16,8 +16,9 @@ pythonfmu 0.7 leaves gaps that this base class closes once:
 * **status**: pythonfmu's binary answers fmi2Fatal on any Python exception (and then
   releases its Python objects twice when the instance is freed) and fmi2Discard when
   ``do_step`` returns False; it cannot answer fmi2Error. So no exception ever leaves the
-  methods pythonfmu calls here: failures become fmi2Error, which the slave records
-  (:meth:`DriveSlave.error`) and the build's status shim (``status_shim.c``) returns.
+  methods pythonfmu calls here (see "native boundary" below): failures become fmi2Error,
+  which the slave writes into a status word owned by the build's status shim
+  (``status_shim.c``), which returns it with the call.
 * **state**: its get/set FMU state saves only registered variables. Here the whole instance
   state (integrator, modes, held inputs, time, the FMI mode) is saved.
 
@@ -28,7 +29,10 @@ Subclasses declare variables with :meth:`add`, their parameter rules through ``r
 from __future__ import annotations
 
 import copy
+import ctypes
+import functools
 import hashlib
+import inspect
 import math
 import pickle
 import uuid
@@ -43,9 +47,10 @@ from pythonfmu.enums import Fmi2Status
 from . import rules
 from .units import UNITS
 
-#: Reserved value reference, not in any modelDescription, through which the status shim reads
-#: (and clears) the worst status of the last call.
-STATUS_VR = 2147480000
+#: Reserved value reference, not in any modelDescription (must match status_shim.c): right after
+#: fmi2Instantiate and fmi2Reset the status shim sets it, through fmi2SetString, to the address
+#: (hex text) of the status word it keeps for the instance. See the "native boundary" section.
+STATUS_WORD_VR = 2147480001
 
 # FMI 2.0 Co-Simulation modes of an instance (what the host called last).
 INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = "instantiated", "initialization mode", "stepping", "terminated"
@@ -61,8 +66,8 @@ _INITIAL = {i.name: i for i in Fmi2Initial}
 # _cache* (derived from the parameters) and _now (derived per instant) are not state either.
 _NOT_STATE = frozenset(
     {"vars", "log_queue", "instance_name", "resources", "visible", "guid", "author", "license",
-     "version", "copyright", "modelName", "description", "default_experiment", "_meta", "_status", "_errors",
-     "_now"}
+     "version", "copyright", "modelName", "description", "default_experiment", "_meta", "_status_word",
+     "_errors", "_now"}
 )
 
 
@@ -130,7 +135,7 @@ class DriveSlave(Fmi2Slave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._meta: dict[str, VariableInfo] = {}
-        self._status = Fmi2Status.ok
+        self._status_word = ctypes.c_int(Fmi2Status.ok)  # replaced by the shim's word (set_string)
         self._errors = 0  # errors logged so far: a call failed when it logged one
         self._now: dict[str, Any] = {}
         self.fmi_mode = INSTANTIATED
@@ -268,12 +273,68 @@ class DriveSlave(Fmi2Slave):
             del self.__dict__[key]
         self._now.clear()
 
-    # ------------------------------------------------------------------ status
+    # ================================================================== native boundary
+    # Everything the status shim (status_shim.c) and pythonfmu's binary rely on is in this section.
+    # * Status: the shim keeps one status word per instance, clears it before each FMI call and
+    #   returns the worse of it and the binary's status; error() writes it (no extra crossing).
+    # * No exception may leave a method pythonfmu calls: its binary answers fmi2Fatal and releases
+    #   the instance's Python objects once then, and once more at fmi2FreeInstance (a double
+    #   Py_DECREF: freed objects, heap corruption later). The methods below refuse bad calls
+    #   themselves; __init_subclass__ also wraps every entry point, so that what escapes anyway
+    #   becomes an fmi2Error with a log line and a harmless answer (_BOUNDARY).
     def error(self, message: str) -> None:
         """Log ``message`` with fmi2Error and make the current FMI call return fmi2Error."""
         self.log(f"{self.instance_name}: {message}", Fmi2Status.error)
-        self._status = max(self._status, Fmi2Status.error)
+        self._status_word.value = max(self._status_word.value, Fmi2Status.error)
         self._errors += 1
+
+    @property
+    def _status(self) -> Fmi2Status:
+        """Worst status recorded during the current FMI call (the shim clears the word before each)."""
+        return Fmi2Status(self._status_word.value)
+
+    #: The methods pythonfmu's binary calls, and what each answers when it raised anyway.
+    _BOUNDARY: dict[str, Callable[..., Any]] = {
+        **dict.fromkeys(("setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "terminate",
+                         "set_real", "set_integer", "set_boolean", "set_string", "_set_fmu_state",
+                         "_get_fmu_state"), lambda *args: None),
+        "do_step": lambda *args: False,
+        "get_real": lambda vrs: [0.0] * len(vrs),
+        "get_integer": lambda vrs: [0] * len(vrs),
+        "get_boolean": lambda vrs: [False] * len(vrs),
+        "get_string": lambda vrs: [""] * len(vrs),
+        # staticmethods, called on the class: no instance to log with; the shim refuses these answers
+        "_fmu_state_to_bytes": lambda state: b"",
+        "_fmu_state_from_bytes": lambda data: None,
+    }
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        for name, fallback in DriveSlave._BOUNDARY.items():
+            raw = inspect.getattr_static(cls, name)
+            static = isinstance(raw, staticmethod)
+            func = raw.__func__ if static else raw
+            if not getattr(func, "_never_raises", False):
+                guarded = DriveSlave._never_raising(func, fallback, static)
+                setattr(cls, name, staticmethod(guarded) if static else guarded)
+
+    @staticmethod
+    def _never_raising(func: Callable[..., Any], fallback: Callable[..., Any], static: bool) -> Callable[..., Any]:
+        @functools.wraps(func)
+        def entry(*args: Any) -> Any:
+            try:
+                return func(*args)
+            except BaseException as exc:  # noqa: BLE001 - even a KeyboardInterrupt would be a Fatal
+                if not static:
+                    try:
+                        args[0].error(f"{func.__name__} failed: {type(exc).__name__}: {exc}")
+                    except BaseException:  # noqa: BLE001, S110
+                        pass
+                return fallback(*args[0 if static else 1:])
+
+        entry._never_raises = True  # type: ignore[attr-defined]
+        return entry
+    # ============================================================== end of the native boundary
 
     def _guard(self, what: str, call: Callable[[], Any]) -> Any:
         # Python exceptions must not reach pythonfmu's binary (fmi2Fatal, objects released twice).
@@ -398,9 +459,6 @@ class DriveSlave(Fmi2Slave):
         return values
 
     def get_integer(self, vrs: list[int]) -> list[int]:
-        if len(vrs) == 1 and vrs[0] == STATUS_VR:
-            status, self._status = self._status, Fmi2Status.ok
-            return [int(status)]
         return self._get(vrs, "Integer", 0)
 
     def get_boolean(self, vrs: list[int]) -> list[bool]:
@@ -467,6 +525,9 @@ class DriveSlave(Fmi2Slave):
         self._set(vrs, values, "Boolean")
 
     def set_string(self, vrs: list[int], values: list[str]) -> None:
+        if len(vrs) == 1 and vrs[0] == STATUS_WORD_VR:  # the status shim's word (native boundary)
+            self._status_word = ctypes.c_int.from_address(int(values[0], 16))
+            return
         self._set(vrs, values, "String")
 
     # ------------------------------------------------------------------ FMU state
@@ -491,17 +552,19 @@ class DriveSlave(Fmi2Slave):
         return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
 
     @staticmethod
-    def _fmu_state_from_bytes(state: bytes) -> dict[str, Any]:
-        # No exception may reach pythonfmu: bytes that are not a state become a marker that
-        # _set_fmu_state refuses with a log line.
+    def _fmu_state_from_bytes(state: bytes) -> dict[str, Any] | None:
+        # No exception may reach pythonfmu: bytes that are not a state give None, which the
+        # status shim refuses ("not a state serialized by this FMU").
         try:
             return pickle.loads(state)  # noqa: S301 - bytes produced by _fmu_state_to_bytes
         except Exception:  # noqa: BLE001
-            return {"not": "a state"}
+            return None
 
     # ------------------------------------------------------------------ modelDescription
     def to_xml(self, model_options: dict[str, str] | None = None) -> Element:
         root = super().to_xml(model_options or {})
+        if self._status >= Fmi2Status.error:  # a start value could not be read (the getters do not raise)
+            raise RuntimeError("; ".join(m.msg for m in self.log_queue if m.status >= Fmi2Status.error))
         root.attrib.pop("generationDateAndTime", None)
         variables = list(self.vars.values())
         index = {v.name: i + 1 for i, v in enumerate(variables)}
