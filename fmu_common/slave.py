@@ -77,6 +77,7 @@ class VariableInfo:
 
     unit: str | None
     depends_on: tuple[str, ...] | None
+    initial_depends_on: tuple[str, ...] | None
     enumeration: str | None
     rule: rules.Range | frozenset[int] | None
 
@@ -155,6 +156,7 @@ class DriveSlave(Fmi2Slave):
         kind: type = Real,
         enumeration: str | None = None,
         depends_on: Sequence[str] | None = None,
+        initial_depends_on: Sequence[str] | None = None,
         getter: Callable[[], Any] | None = None,
         rule: rules.Range | frozenset[int] | None = None,
     ) -> None:
@@ -181,6 +183,9 @@ class DriveSlave(Fmi2Slave):
             Name of an :class:`Enumeration` of the class (Integer-backed; its items are the rule).
         depends_on : sequence of str, optional
             For outputs: the inputs the output reads directly (empty: none).
+        initial_depends_on : sequence of str, optional
+            For outputs: the inputs it reads at initialization, when they differ from
+            ``depends_on`` (an output computed in doStep that starts as a function of the inputs).
         getter : callable, optional
             Computes the value when read (outputs).
         rule : Range or frozenset of int, optional
@@ -214,6 +219,8 @@ class DriveSlave(Fmi2Slave):
         self._meta[name] = VariableInfo(
             unit=unit if kind is Real else None,
             depends_on=None if causality != "output" else tuple(depends_on or ()),
+            initial_depends_on=None if causality != "output" else tuple(
+                depends_on if initial_depends_on is None else initial_depends_on),
             enumeration=enumeration,
             rule=rule,
         )
@@ -613,9 +620,10 @@ class DriveSlave(Fmi2Slave):
             # are never connected) on every exact parameter.
             exact = [index[v.name] for v in variables if v.causality == Fmi2Causality.parameter]
             for var in outputs:
-                deps = [index[d] for d in self._meta[var.name].depends_on]
-                _unknown(out_node, index[var.name], deps)
-                _unknown(init_node, index[var.name], sorted(set(deps) | set(exact)))
+                info = self._meta[var.name]
+                _unknown(out_node, index[var.name], [index[d] for d in info.depends_on])
+                initial = {index[d] for d in info.initial_depends_on}
+                _unknown(init_node, index[var.name], sorted(initial | set(exact)))
 
         interface = tostring(root, encoding="unicode").replace(root.get("guid"), "")
         digest = hashlib.sha256(interface.encode()).hexdigest()

@@ -35,12 +35,14 @@ def simulate_closed_loop(params: dict[str, Any], stop_time: float, h: float) -> 
     p = DriveParameters(**_pick(params, "plant", {f.name for f in fields(DriveParameters)}))
     rp = reference.ReferenceParameters(**_pick(params, "ref", {f.name for f in fields(reference.ReferenceParameters)}))
     gains = pid.PidGains(**_pick(params, "pid", {f.name for f in fields(pid.PidGains)}))
-    abc = {**rig.KNOWN, "variant": 0, "paper_reading": 0, "u_max": rig.U_A_MAX, "theta1_0": 0.0, "theta2_0": 0.0}
+    abc = {**rig.KNOWN, "variant": 0, "paper_reading": 0, "u_max": rig.U_A_MAX, "theta1_0": 0.0, "theta2_0": 0.0,
+           "loop_delay": 0, "adapt_min_speed": BacksteppingLaw.adapt_min_speed}
     abc.update(_pick(params, "abc", set(abc) | {f.name for f in fields(bs.BacksteppingGains)}))
     bg = bs.BacksteppingGains(**{f.name: abc.get(f.name, getattr(bs.BacksteppingGains(), f.name))
                                  for f in fields(bs.BacksteppingGains)})
     law = BacksteppingLaw(bs.KnownCoefficients.from_plant(**{k: abc[k] for k in rig.KNOWN}), bg,
-                          abc["variant"], abc["paper_reading"], abc["u_max"])
+                          abc["variant"], abc["paper_reading"], abc["u_max"], abc["loop_delay"],
+                          abc["adapt_min_speed"])
     sw = {"t_switch": 50.0, "T_blend": 0.0, "select_mode": 0}
     sw.update(_pick(params, "switch", set(sw)))
 
@@ -48,7 +50,8 @@ def simulate_closed_loop(params: dict[str, Any], stop_time: float, h: float) -> 
     y0 = np.array([params.get(f"plant.{n}", 0.0) for n in ("q1_0", "omega1_0", "q2_0", "omega2_0")])
     state = integ.initial_state(y0, 0.0, reference.load_torque(0.0, rp))
     pid_state = pid.initial_pid_state(pid.select_measurement(y0[1], y0[3], gains))
-    theta = (float(abc["theta1_0"]), float(abc["theta2_0"]))
+    block = law.initial_state((abc["theta1_0"], abc["theta2_0"]), (y0[3], y0[0] - y0[2], y0[1] - y0[3]),
+                              Reference(*reference.reference_signals(0.0, rp)))
     track = bool(params.get("abc.track", True))
     n = round(stop_time / h)
     out: dict[str, list[float]] = {k: [] for k in ("plant.omega1", "plant.omega2", "plant.q2", "switch.u",
@@ -62,19 +65,16 @@ def simulate_closed_loop(params: dict[str, Any], stop_time: float, h: float) -> 
         m_load = reference.load_torque(t, rp)
         y_meas = pid.select_measurement(w1, w2, gains)
         u_pid = pid.pid_output(pid_state, ref.yd, y_meas, 0.0, True, gains)
-        u_abc = law.command(law.evaluate(x, theta, ref))
+        u_abc = block.outputs[0]  # computed at the last step, for now (no feedthrough)
         u, active = switch.switch_output(t + switch.TIME_TOLERANCE, u_pid, u_abc, sw["t_switch"], sw["T_blend"],
                                          sw["select_mode"], 0)
         for key, v in (("plant.omega1", w1), ("plant.omega2", w2), ("plant.q2", q2), ("switch.u", u),
-                       ("abc.theta1_hat", theta[0]), ("abc.theta2_hat", theta[1]), ("pid.u", u_pid),
+                       ("abc.theta1_hat", block.theta[0]), ("abc.theta2_hat", block.theta[1]), ("pid.u", u_pid),
                        ("abc.u_a", u_abc)):
             out[key].append(float(v))
         if k == n:
             break
         state, _ = integ.advance(state, u, m_load, h)
         pid_state = pid.pid_step(pid_state, ref.yd, y_meas, u, active == switch.ACTIVE_PID, h, gains)
-        if active == switch.ACTIVE_ABC:
-            theta = law.advance(x, theta, ref, h)
-        elif track:
-            theta = law.tracked_estimates(x, theta, ref, u)
+        block = law.step(block, x, ref, active == switch.ACTIVE_ABC, u, h, track)
     return {k: np.array(v) for k, v in out.items()}

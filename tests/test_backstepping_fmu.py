@@ -32,23 +32,28 @@ def test_backstepping_dependencies(fmus):
     md = read_model_description(fmus["BacksteppingController"])
     deps = {u.variable.name: sorted(d.name for d in u.dependencies) for u in md.outputs}
     inputs = sorted(["omega2", "x2", "x3", "y_d", "dy_d", "d2y_d", "d3y_d"])
-    for name in ("u_a", "z1", "z2", "z3", "V"):
+    for name in ("z1", "z2", "z3", "V"):  # monitoring: the law at the inputs
         assert deps[name] == inputs
-    assert deps["theta1_hat"] == [] and deps["theta2_hat"] == []
+    # u_a is computed in doStep for the next communication point: no feedthrough, under any ordering
+    assert deps["u_a"] == [] and deps["theta1_hat"] == [] and deps["theta2_hat"] == []
+    initial = {u.variable.name: {d.name for d in u.dependencies} for u in md.initialUnknowns}
+    assert set(inputs) <= initial["u_a"]  # at t0, u_a is the law at the initial inputs
 
 
-def test_backstepping_output_and_adaptation_match_the_law(fmus):
+def test_backstepping_output_and_adaptation_match_the_block(fmus):
     inst = _abc(fmus, {"theta1_0": 0.01, "theta2_0": 20.0})
     law = _law()
-    theta = (0.01, 20.0)
-    out = law.evaluate(X, theta, REF)
-    # the output is there before any doStep: direct feedthrough from the inputs just set
+    block = law.initial_state((0.01, 20.0), X, REF)
+    out = law.evaluate(X, (0.01, 20.0), REF)
     u, z1, z2, z3 = inst.get("u_a", "z1", "z2", "z3")
-    assert u == law.command(out) and (z1, z2, z3) == (out.z1, out.z2, out.z3)
+    assert u == block.outputs[0] == law.command(out) and (z1, z2, z3) == (out.z1, out.z2, out.z3)
+    u_applied = 0.3
+    inst.set("u_applied", u_applied)
     for k in range(20):
         inst.fmu.doStep(k * 1e-3, 1e-3)
-        theta = law.advance(X, theta, REF, 1e-3)
-    assert inst.get("theta1_hat", "theta2_hat") == list(theta)
+        block = law.step(block, X, REF, True, u_applied, 1e-3)
+        assert inst.get("u_a", "theta1_hat", "theta2_hat") == [block.outputs[0], *block.theta]
+    assert block.theta != (0.01, 20.0)  # it adapted
     inst.free()
 
 
@@ -70,13 +75,16 @@ def test_backstepping_disabled_tracks_the_applied_voltage(fmus):
     theta = inst.get("theta1_hat", "theta2_hat")
     assert theta == list(_law().tracked_estimates(x, (0.0, 0.0), Reference(10.0), u_pid))
     assert theta[1] == pytest.approx(0.05 / 2e-3, rel=1e-9)  # alpha/J2 exactly
-    assert inst.get("u_a")[0] == pytest.approx(u_pid, rel=1e-9)  # bumpless
+    # the command it would give next is the applied voltage: the design model, predicted from
+    # the equilibrium with that voltage held, stays there (bumpless)
+    assert inst.get("u_a")[0] == pytest.approx(u_pid, rel=1e-7)
     inst.free()
 
 
 def test_backstepping_output_is_limited(fmus):
     inst = _abc(fmus, {"u_max": 2.0})
     inst.set("y_d", 1000.0)
+    inst.fmu.doStep(0.0, 1e-3)
     assert inst.get("u_a") == [2.0]
     inst.free()
 
@@ -127,9 +135,11 @@ def test_backstepping_with_input_file(fmus):
                        dtype=[("time", float), ("omega2", float), ("x2", float), ("x3", float), ("y_d", float)])
     res = simulate_fmu(fmus["BacksteppingController"], input=signals, start_values={"theta2_0": 25.0},
                        stop_time=1.0, step_size=1e-3, output_interval=1e-3)
-    law, theta = _law(), (0.0, 25.0)
+    law, x = _law(), (9.5, 0.045, 0.0)
+    block = law.initial_state((0.0, 25.0), x, Reference(10.0))
     for k in range(1000):
         ref = Reference(10.0 if k * 1e-3 < 0.5 - 1e-9 else 11.0)
-        theta = law.advance((9.5, 0.045, 0.0), theta, ref, 1e-3)
-    assert res["theta2_hat"][-1] == pytest.approx(theta[1], rel=1e-12)
+        block = law.step(block, x, ref, True, 0.0, 1e-3)  # u_applied unconnected: 0
+    assert res["theta2_hat"][-1] == pytest.approx(block.theta[1], rel=1e-12)
+    assert res["u_a"][-1] == pytest.approx(block.outputs[0], rel=1e-12)
     assert res["z1"][-1] == pytest.approx(9.5 - 11.0)

@@ -51,6 +51,7 @@ def _random_case(rng):
         a=a,
         b=9.0 * rng.uniform(0.8, 1.2),
         theta1_max=rng.uniform(0.5, 0.99) / a,
+        kappa=float(rng.choice([0.0, 1.0, rng.uniform(0.0, 1.0)])),
     )
     bs.validate_gains(gains)
     x = (rng.uniform(-50.0, 50.0), rng.uniform(-0.2, 0.2), rng.uniform(-30.0, 30.0))
@@ -58,6 +59,12 @@ def _random_case(rng):
     ref = (rng.uniform(-30, 30), rng.uniform(-50, 50), rng.uniform(-200, 200), rng.uniform(-1e3, 1e3))
     theta = (THETA_RIG[0] * rng.uniform(0.5, 1.5), THETA_RIG[1] * rng.uniform(0.5, 1.5))
     return coeffs, gains, x, theta_hat, ref, theta
+
+
+def _kappa_term(x1, yd, theta2, coeffs, gains):
+    """θ2 z1 [tanh(b x1) − tanh(b (x1 − κ z1))] / a1 >= 0: what the step-1 regressor adds to −V'."""
+    z1 = x1 - yd
+    return theta2 * z1 * (math.tanh(gains.b * x1) - math.tanh(gains.b * (x1 - gains.kappa * z1))) / coeffs.a1
 
 
 def _vdot_residual(law, s, ref_rates, theta, coeffs, gains):
@@ -106,22 +113,23 @@ def _paper(reading):
 
 @pytest.mark.slow
 def test_symbolic_residual_of_corrected_design_is_zero():
-    """sympy derives the design with the chain rule; V' + Σ ci zi² simplifies to 0."""
-    assert dbs.check_corrected_design() == 0
+    """sympy derives the design with the chain rule, for any κ: V' + Σ ci zi² + θ2 z1 [tanh(b x1) −
+    tanh(b v)] / a1 simplifies to 0 (about 100 s). The last term is >= 0 for κ in [0, 1]."""
+    assert dbs.check_corrected_design(general_kappa=True) == 0
 
 
 def test_runtime_law_matches_symbolic_derivation():
     """The hand-coded partial derivatives in corrected_law equal sympy's."""
     d = dbs.corrected_design()
     syms = (dbs.x1, dbs.x2, dbs.x3, dbs.th1h, dbs.th2h, dbs.yd, dbs.dyd, dbs.d2yd, dbs.d3yd,
-            dbs.a1, dbs.a2, dbs.a3, dbs.a4, dbs.c1, dbs.c2, dbs.c3, dbs.gam, dbs.bet, dbs.a, dbs.b)
+            dbs.a1, dbs.a2, dbs.a3, dbs.a4, dbs.c1, dbs.c2, dbs.c3, dbs.gam, dbs.bet, dbs.a, dbs.b, dbs.kappa)
     f = sp.lambdify(syms, [d["u"], d["z1"], d["z2"], d["z3"], *d["dtheta"]], "numpy")
     rng = np.random.default_rng(7)
     for _ in range(50):
         coeffs, gains, x, th_hat, ref, _theta = _random_case(rng)
         got = bs.corrected_law(*x, *th_hat, *ref, coeffs, gains)
         want = f(*x, *th_hat, *ref, coeffs.a1, coeffs.a2, coeffs.a3, coeffs.a4,
-                 gains.c1, gains.c2, gains.c3, gains.gamma, gains.beta, gains.a, gains.b)
+                 gains.c1, gains.c2, gains.c3, gains.gamma, gains.beta, gains.a, gains.b, gains.kappa)
         np.testing.assert_allclose(
             [got.u, got.z1, got.z2, got.z3, got.dtheta1, got.dtheta2], want, rtol=1e-9, atol=1e-12
         )
@@ -153,23 +161,26 @@ def test_symbolic_paper_residual_matches_numeric_and_is_nonzero():
 
 
 def test_corrected_law_lyapunov_identity_numeric():
-    """|V' + Σ ci zi²| <= 1e-9 (Σ ci zi² + Σ|terms|) at 2000 random cases.
+    """V' = −Σ ci zi² − θ2 z1 [tanh(b x1) − tanh(b v)] / a1 at 2000 random cases, and V' <= −Σ ci zi².
 
-    Random: coefficients (each plant parameter ±20 %), gains (c's, γ, β over
-    1-2 decades), a, b (±20 %), θ1_max in (0.5, 0.99)/a, states, θ̂1 strictly
-    inside (0, θ1_max), θ̂2 > 0 (projection inactive), true θ (±50 %),
-    yd..y⃛d. Observed: max relative residual ≈ 6e-14, median ≈ 3e-16.
+    |V' + Σ ci zi² + κ term| <= 1e-9 (Σ ci zi² + Σ|terms|). Random: coefficients (each plant
+    parameter ±20 %), gains (c's, γ, β over 1-2 decades), a, b (±20 %), θ1_max in
+    (0.5, 0.99)/a, κ in {0, 1, uniform [0, 1]}, states, θ̂1 strictly inside (0, θ1_max),
+    θ̂2 > 0 (projection inactive), true θ (±50 %), yd..y⃛d.
     """
     rng = np.random.default_rng(2024)
-    rel = []
+    rel, kappa_terms = [], []
     for _ in range(N_STATES):
         coeffs, gains, x, th_hat, ref, theta = _random_case(rng)
         res, _neg, scale, _ = _vdot_residual(
             bs.corrected_law, (*x, *th_hat, *ref), (*ref[1:], 0.0), theta, coeffs, gains
         )
-        rel.append(abs(res) / scale)
-    rel = np.array(rel)
+        term = _kappa_term(x[0], ref[0], theta[1], coeffs, gains)
+        rel.append(abs(res + term) / scale)
+        kappa_terms.append(term)
+    rel, kappa_terms = np.array(rel), np.array(kappa_terms)
     assert rel.max() <= 1e-9, f"max relative residual {rel.max():.3g}"
+    assert kappa_terms.min() >= 0.0 and kappa_terms.max() > 0.0  # V' <= −Σ ci zi², strictly for κ > 0
 
 
 def test_paper_law_fails_lyapunov_identity():

@@ -72,6 +72,18 @@ def test_libcosim_reproduces_the_master_jacobi(fmus, tmp_path, name):
 
 
 @needs_libcosim
+def test_libcosim_holds_the_tracking_bars(fmus):
+    """libcosim (Jacobi, its own time grid), 20 s of tracking: the bars of the master's runs."""
+    from scenarios.interop.libcosim import run_libcosim
+    from scenarios.report.metrics import phase_metrics
+
+    scenario = SCENARIOS["tracking"].shortened(20.0)
+    lc = run_libcosim(scenario, record=("plant.omega2", "ref.y_d", "switch.u", "abc.theta1_hat", "abc.theta2_hat"))
+    m = phase_metrics(lc.time, lc.data, scenario.phases[1])
+    assert m.rms_settled < 0.1 and m.saturated < 1.0, m  # measured: 0.017, 0 %
+
+
+@needs_libcosim
 def test_libcosim_worker_threads_give_the_same_result(fmus):
     """libcosim steps the FMUs from its thread pool: 1 or 4 worker threads, bit-identical results."""
     from scenarios.interop.libcosim import run_libcosim
@@ -183,6 +195,20 @@ def test_closed_loop_container_is_the_master_jacobi(closed_loops, tmp_path, case
     np.testing.assert_array_equal(time, jacobi.time)
     assert max_scaled_difference(data, jacobi.data, COMPARED) <= 1e-9  # measured: 0 (bit for bit)
     assert max_scaled_difference(data, run_master(scenario, "gauss-seidel").data, COMPARED) > 1e-4
+
+
+@needs_toolbox
+def test_closed_loop_container_holds_the_band_for_100_s(closed_loops, tmp_path):
+    """What a user runs: `fmpy simulate fmus/ClosedLoop.fmu --stop-time 100` (1 ms, Jacobi inside)."""
+    out = tmp_path / "out.csv"
+    proc = subprocess.run([sys.executable, "-m", "fmpy", "simulate", str(closed_loops["internal"]), "--stop-time",
+                           "100", "--output-file", str(out)], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    time, data = read_csv(out)
+    after = time >= 50.0
+    error = np.abs(data["omega2"][after] - data["y_d"][after])
+    assert error.max() <= 0.01 * 10.0, error.max()  # the ±1 % band of y_d = 10 rad/s from the switch on
+    assert np.abs(np.diff(data["u_a"][after])).max() < 0.1  # no chatter
 
 
 # ------------------------------------------------------------------------------------------ cross-check

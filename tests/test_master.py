@@ -39,9 +39,10 @@ def test_evaluation_order_follows_dependencies(fmus):
     reads = [(comp, var) for comp, _sets, gets in plan for var in gets]
     at = reads.index
     assert at(("plant", "omega1")) < at(("pid", "u")) < at(("switch", "u"))
-    assert at(("plant", "x2")) < at(("abc", "u_a")) < at(("switch", "u"))
-    # the switch's selection depends on no connected input: it is known first
-    assert at(("switch", "abc_active")) < at(("abc", "u_a"))
+    # abc.u_a is computed in its doStep (no feedthrough): known at once, like the plant's outputs
+    assert at(("abc", "u_a")) < at(("switch", "u")) and at(("abc", "u_a")) < at(("pid", "u"))
+    # the switch's selection depends on no connected input: it is known before it is used
+    assert at(("switch", "abc_active")) < at(("switch", "u")) and at(("switch", "pid_active")) < at(("pid", "u"))
     late = [(comp, sets) for comp, sets, gets in plan if not gets]
     # inputs that no output reads directly are set after every output at t_k is known
     assert ("plant", ["M_load", "u_a"]) in late
@@ -50,7 +51,7 @@ def test_evaluation_order_follows_dependencies(fmus):
 
 def test_algebraic_loop_is_refused(fmus):
     with pytest.raises(MasterError, match="algebraic loop"):
-        Master({"abc": "BacksteppingController"}, [("abc.u_a", "abc.y_d")])
+        Master({"pid": "PIDController"}, [("pid.u", "pid.r")])
 
 
 def test_wiring_errors_are_clear(fmus):
@@ -69,11 +70,11 @@ def test_bad_parameter_ends_with_a_clear_message(fmus):
         _master(scenario, scenario.variant_parameters("", {"plant.J1": -1.0})).run(0.1, 1e-3, record=["plant.omega1"])
 
 
-def test_jacobi_is_close_to_gauss_seidel_under_pid(fmus):
-    """One sample of extra loop delay: close under the PID, not after the switch.
+def test_jacobi_is_another_scheme_and_the_loop_holds_under_both(fmus):
+    """Jacobi adds a sample of delay through each feedthrough block: close to Gauss-Seidel, not equal.
 
-    The backstepping loop does not tolerate the extra delay of Jacobi: its x3 channel
-    chatters at the Nyquist frequency (see INTEROP.md). Gauss-Seidel is the master's default.
+    The backstepping's output has no feedthrough and its prediction covers the switch's extra
+    step, so after the switch its command is as smooth under Jacobi as under Gauss-Seidel.
     """
     scenario = SCENARIOS["paper"].shortened(1.0)
     gs = _master(scenario).run(1.0, 1e-3, record=["plant.omega2", "switch.u"])
@@ -82,7 +83,7 @@ def test_jacobi_is_close_to_gauss_seidel_under_pid(fmus):
     diff = np.max(np.abs(gs.data["plant.omega2"] - jc.data["plant.omega2"])[pid_phase])
     assert 0.0 < diff < 0.5
     tv_gs, tv_jc = (np.abs(np.diff(r.data["switch.u"][~pid_phase])).sum() for r in (gs, jc))
-    assert tv_gs < 100.0 < tv_jc
+    assert tv_gs < 20.0 and tv_jc < 20.0, (tv_gs, tv_jc)  # chatter at ±10 V would be ~5000 V
 
 
 @pytest.mark.parametrize("name", list(SCENARIOS))

@@ -20,13 +20,16 @@ def _phases(report):
     return {m.phase: m for _, m in report.metrics}
 
 
-def test_paper_claims(fmus, tmp_path):
+@pytest.mark.parametrize("ordering", ["gauss-seidel", "jacobi"])
+def test_paper_claims(fmus, tmp_path, ordering):
     # 20 s instead of 100 s: the PID settles in ~2 s, the switch is at 10 s
-    report = run_scenario(SCENARIOS["paper"], tmp_path, stop_time=20.0, plot=False)
+    report = run_scenario(SCENARIOS["paper"], tmp_path, stop_time=20.0, plot=False, ordering=ordering)
     res = report.results[""]
     m = _phases(report)
     assert res.stopped is None
-    assert m["ABC"].settling_time <= 1.0  # |ω2 − y_d| < 1 % of y_d within 1 s after the switch
+    assert m["ABC"].settling_time == 0.0  # in the ±1 % band from the switch on, under either ordering
+    if ordering == "gauss-seidel":
+        assert m["ABC"].rms_settled <= 1e-6  # the constant-speed result (measured: 6e-10)
     t, th1, th2 = res.time, res.data["abc.theta1_hat"], res.data["abc.theta2_hat"]
     late = t >= 15.0
     assert np.ptp(th1[late]) <= 0.01 * th1[-1] and np.ptp(th2[late]) <= 0.01 * th2[-1]  # θ̂ converged
@@ -37,10 +40,14 @@ def test_paper_claims(fmus, tmp_path):
     assert abs(res.data["switch.u"][k] - res.data["switch.u"][k - 1]) < 0.1
 
 
-def test_tracking_backstepping_beats_pid(fmus, tmp_path):
-    report = run_scenario(SCENARIOS["tracking"], tmp_path, stop_time=40.0, plot=False)
+@pytest.mark.parametrize("ordering", ["gauss-seidel", "jacobi"])
+def test_tracking_through_reversals(fmus, tmp_path, ordering):
+    """From 1 s after the switch: RMS(ω2 − y_d) < 0.1 rad/s, the command saturated on < 1 % of the samples."""
+    report = run_scenario(SCENARIOS["tracking"], tmp_path, stop_time=20.0, plot=False, ordering=ordering)
     m = _phases(report)
-    assert m["ABC"].rms_error < 0.5 * m["PID"].rms_error, (m["ABC"], m["PID"])
+    assert report.results[""].stopped is None
+    assert m["ABC"].rms_settled < 0.1 and m["ABC"].saturated < 1.0, m["ABC"]  # measured: 0.017, 0 %
+    assert m["ABC"].rms_settled < 0.2 * m["PID"].rms_settled, (m["ABC"], m["PID"])
 
 
 def test_paper_as_printed_ends_cleanly_and_says_what_happened(fmus, tmp_path):

@@ -31,6 +31,7 @@ _GAINS = {
     "a": ("1/rad", "Smoothing a of the dead zone in the design model"),
     "b": ("s/rad", "Smoothing b of the friction in the design model"),
     "theta1_max": ("rad", "Projection bound of theta1_hat; a*theta1_max < 1"),
+    "kappa": ("1", "Step-1 friction regressor tanh(b*(x1 - kappa*z1)): 0 tanh(b*omega2), 1 tanh(b*y_d)"),
 }
 _INPUTS = (
     ("omega2", "rad/s", "Load speed x1 = omega2"),
@@ -85,10 +86,19 @@ class BacksteppingController(DriveSlave):
         self.add("track", True, causality="parameter", variability="tunable", kind=Boolean,
                  description="While disabled: true, the estimates track the applied voltage (bumpless "
                              "hand-over); false, they stay frozen")
-        self.theta = (0.0, 0.0)
+        self.add("loop_delay", 0, causality="parameter", kind=Integer, rule=sampled.LIMITS["loop_delay"],
+                 description="Steps of delay between the switch output and the plant that this block cannot "
+                             "see (a rig's computation delay, a sensor filter); 0 in simulation")
+        self.add("adapt_min_speed", 1.0, causality="parameter", variability="tunable", unit="rad/s",
+                 rule=sampled.LIMITS["adapt_min_speed"],
+                 description="No adaptation while |omega2| is below this speed (gap and stiction); 0: never [rad/s]")
+        self.state = sampled.SampledState((0.0, 0.0), (0.0,), (0.0,), 0, False)
         inputs = tuple(n for n, _, _ in _INPUTS)
-        self.add("u_a", causality="output", unit="V", description="Command u_a, limited to +-u_max [V]",
-                 depends_on=inputs, getter=lambda: self.law().command(self._evaluate()))
+        # Computed in doStep for the next communication point, from a prediction over the loop
+        # delay: no direct feedthrough, the same loop under every host ordering (sampled.py).
+        self.add("u_a", causality="output", unit="V",
+                 description="Command u_a, limited to +-u_max, computed at the last doStep for now [V]",
+                 depends_on=(), initial_depends_on=inputs, getter=lambda: self.state.outputs[0])
         for name, unit, index in (("z1", "rad/s", 1), ("z2", "rad", 2), ("z3", "rad/s", 3)):
             self.add(name, causality="output", unit=unit, description=f"Backstepping error {name} [{unit}]",
                      depends_on=inputs, getter=lambda i=index: float(self._evaluate()[i]))
@@ -96,16 +106,17 @@ class BacksteppingController(DriveSlave):
                  description="Lyapunov function z1^2/(2a1) + z2^2/2 + z3^2/2 + xi1^2/(2gamma) + xi2^2/(2beta), "
                              "mixed units, xi from theta1_true and theta2_true")
         self.add("theta1_hat", causality="output", unit="rad", description="Estimate of theta1 = delta [rad]",
-                 depends_on=(), getter=lambda: self.theta[0])
+                 depends_on=(), getter=lambda: self.state.theta[0])
         self.add("theta2_hat", causality="output", unit="rad/s2", description="Estimate of theta2 = alpha/J2 [rad/s2]",
-                 depends_on=(), getter=lambda: self.theta[1])
+                 depends_on=(), getter=lambda: self.state.theta[1])
 
     def law(self) -> BacksteppingLaw:
         """The controller as currently parameterized."""
         def make() -> BacksteppingLaw:
             coeffs = bs.KnownCoefficients.from_plant(**{k: getattr(self, k) for k in _PLANT})
             gains = self.parameters_as(bs.BacksteppingGains, "_cache_gains")
-            return BacksteppingLaw(coeffs, gains, self.variant, self.paper_reading, self.u_max)
+            return BacksteppingLaw(coeffs, gains, self.variant, self.paper_reading, self.u_max, self.loop_delay,
+                                   self.adapt_min_speed)
         return self.cached("_cache_law", make)
 
     def _x(self) -> tuple[float, float, float]:
@@ -116,20 +127,20 @@ class BacksteppingController(DriveSlave):
 
     def _evaluate(self) -> bs.ControlOutput:
         # One evaluation serves all outputs read for the same inputs and estimates.
-        return self.now("eval", lambda: self.law().evaluate(self._x(), self.theta, self._ref()))
+        return self.now("eval", lambda: self.law().evaluate(self._x(), self.state.theta, self._ref()))
 
     def _lyapunov(self) -> float:
         law = self.law()
         out = self._evaluate()
-        xi1 = self.theta1_true - self.theta[0]
-        xi2 = self.theta2_true - self.theta[1]
+        xi1 = self.theta1_true - self.state.theta[0]
+        xi2 = self.theta2_true - self.state.theta[1]
         return float(bs.lyapunov(out.z1, out.z2, out.z3, xi1, xi2, law.coeffs, law.gains))
 
     def initialize(self) -> None:
-        self.theta = (float(self.theta1_0), float(self.theta2_0))
+        self.state = self.law().initial_state((self.theta1_0, self.theta2_0), self._x(), self._ref())
 
     def step(self, t: float, h: float) -> None:
-        if self.enable:
-            self.theta = self.law().advance(self._x(), self.theta, self._ref(), h)
-        elif self.track:
-            self.theta = self.law().tracked_estimates(self._x(), self.theta, self._ref(), self.u_applied)
+        # the law at the inputs is already there when the outputs z, V were read (one evaluation)
+        out = self._evaluate() if self.enable else None
+        self.state = self.law().step(self.state, self._x(), self._ref(), self.enable, self.u_applied, h,
+                                     self.track, out)

@@ -16,8 +16,8 @@ Two laws are provided:
 
 * :func:`corrected_law` -- a chain-rule-correct adaptive backstepping design with
   tuning functions (Krstić, Kanellakopoulos, Kokotović) that gives
-  V' = -c1 z1² - c2 z2² - c3 z3² exactly on model (10) for the paper's Lyapunov
-  function (see :func:`lyapunov`), as long as the parameter projection is inactive.
+  V' <= -c1 z1² - c2 z2² - c3 z3² on model (10) for the paper's Lyapunov function (see
+  :func:`lyapunov`; equality for κ = 0), as long as the parameter projection is inactive.
 * :func:`paper_law` -- the printed control law (38) and adaptation law (41), kept
   for comparison; it does *not* satisfy the Lyapunov identity (see README.md).
 
@@ -142,19 +142,27 @@ class BacksteppingGains:
     theta1_max : float
         Upper projection bound of θ̂1 [rad]; a·theta1_max < 1 is required so that
         1 - a θ̂1 sech²(a x2) (the x3 coefficient of z2') stays positive.
+    kappa : float
+        Friction regressor of step 1 [-], in [0, 1]: α1 cancels θ̂2·tanh(b·(x1 − κ·z1)).
+        0 is tanh(b·x1); 1 (default) is tanh(b·yd), which commands the breakaway twist in
+        the direction of the reference while the load is still stuck at a reversal (where
+        tanh(b·x1) = 0 commands none). Any κ in [0, 1] keeps V' <= −c1 z1² − c2 z2² − c3 z3²
+        on model (10) (see :func:`corrected_law`).
     """
 
-    # Tuned on the default rig (see README.md, "Gains"); the paper-like
-    # starting set c1=0.01, c2=40, c3=80, gamma=0.001, beta=1000 leaves a slow
-    # parameter mode (~0.05 1/s) and a 12 % overshoot.
-    c1: float = 0.05
-    c2: float = 40.0
-    c3: float = 160.0
-    gamma: float = 0.001
-    beta: float = 1000.0
+    # Chosen by measurement on the exact plant, sampled at 0.5-2 ms, Gauss-Seidel and Jacobi,
+    # with 0-5 steps of extra loop delay (README.md, "Gains, delay and reversals"). The
+    # tuning-function terms of u scale with gamma and beta: a fast adaptation raises the loop
+    # gain until one extra step of delay makes the loop chatter.
+    c1: float = 0.07
+    c2: float = 80.0
+    c3: float = 40.0
+    gamma: float = 2e-6
+    beta: float = 20.0
     a: float = rig.SMOOTH_A
     b: float = rig.SMOOTH_B
     theta1_max: float = 0.03
+    kappa: float = 1.0
 
 
 class ControlOutput(NamedTuple):
@@ -186,7 +194,9 @@ class ControlOutput(NamedTuple):
 
 #: The rules of each gain (checked by :func:`validate_gains` and, in the FMU, at every set).
 GAIN_LIMITS: dict[str, rules.Range] = {
-    n: rules.POSITIVE for n in ("c1", "c2", "c3", "gamma", "beta", "a", "b", "theta1_max")}
+    **{n: rules.POSITIVE for n in ("c1", "c2", "c3", "gamma", "beta", "a", "b", "theta1_max")},
+    "kappa": rules.Range(0.0, 1.0),
+}
 #: 1 - a θ̂1 sech²(a x2), the x3 coefficient of z2' that α2 divides by, must stay > 0 over the box.
 GAIN_CONSTRAINTS = (
     rules.Constraint(("a", "theta1_max"), "a*theta1_max < 1 (otherwise 1 - a*theta1_hat*sech^2(a*x2) can reach 0)",
@@ -204,7 +214,7 @@ def validate_gains(gains: BacksteppingGains) -> None:
     Raises
     ------
     ValueError
-        If any gain is not strictly positive (and finite) or if
+        If any gain is not strictly positive (and finite), if κ is outside [0, 1], or if
         a·theta1_max >= 1, in which case 1 - a θ̂1 sech²(a x2) can vanish and
         the virtual control α2 (which divides by it) is undefined.
     """
@@ -230,27 +240,34 @@ def corrected_law(
 ) -> ControlOutput:
     """Chain-rule-correct adaptive backstepping law (tuning functions) for model (10).
 
-    Design (ta = tanh(a x2), sa = 1 - ta², tb = tanh(b x1), sb = 1 - tb²)::
+    Design (ta = tanh(a x2), sa = 1 − ta², tb = tanh(b x1), Γ = diag(γ, β)); the friction
+    regressor of step 1, the one α1 cancels, is tp = tanh(b v) with v = x1 − κ z1::
 
-        z1 = x1 - yd
-        α1 = -c1 z1 + θ̂1 ta + θ̂2 tb/a1 + ẏd/a1,            z2 = x2 - α1
-        D  = 1 - ∂α1/∂x2 = 1 - a θ̂1 sa                      (> 0 by projection)
-        F1 = a1 (x2 - θ̂1 ta) - θ̂2 tb                        (x1' with θ = θ̂)
-        τ1 = (-z1 ta, -z1 tb/a1)
+        z1 = x1 − yd
+        α1 = −c1 z1 + θ̂1 ta + θ̂2 tp/a1 + ẏd/a1,             z2 = x2 − α1
+        D  = 1 − ∂α1/∂x2 = 1 − a θ̂1 sa                      (> 0 by projection)
+        F1 = a1 (x2 − θ̂1 ta) − θ̂2 tb                        (x1' with θ = θ̂)
+        τ1 = (−z1 ta, −z1 tp/a1)
         w2 = ∂α1/∂x1 · (a1 ta, tb),                          τ2 = τ1 + z2 w2
-        α2 = [-c2 z2 - z1 + ∂α1/∂x1 F1 + ∂α1/∂θ̂ Γ τ2
-              + ∂α1/∂yd ẏd + ∂α1/∂ẏd ÿd] / D,               z3 = x3 - α2
-        w3 = (ta (a1 ∂α2/∂x1 - a2), tb (1 + ∂α2/∂x1)),      τ3 = τ2 + z3 w3
-        θ̂' = Γ τ3,   Γ = diag(γ, β)
-        a4 u = -c3 z3 - D z2 - [a2 (x2 - θ̂1 ta) + θ̂2 tb - a3 (x1 + x3)]
+        α2 = [−c2 z2 − z1 + ∂α1/∂x1 F1 + ∂α1/∂θ̂ Γ τ2
+              + ∂α1/∂yd ẏd + ∂α1/∂ẏd ÿd] / D,               z3 = x3 − α2
+        w3 = (ta (a1 ∂α2/∂x1 − a2), tb (1 + ∂α2/∂x1)),      τ3 = τ2 + z3 w3
+        θ̂' = Γ τ3
+        a4 u = −c3 z3 − D z2 − [a2 (x2 − θ̂1 ta) + θ̂2 tb − a3 (x1 + x3)]
                + ∂α2/∂x1 F1 + ∂α2/∂x2 x3 + ∂α2/∂θ̂ Γ τ3
                + ∂α2/∂yd ẏd + ∂α2/∂ẏd ÿd + ∂α2/∂ÿd y⃛d
                + z2 ∂α1/∂θ̂ Γ w3
 
-    With V = z1²/(2 a1) + z2²/2 + z3²/2 + ξ1²/(2γ) + ξ2²/(2β), ξ = θ - θ̂, this
-    gives V' = -c1 z1² - c2 z2² - c3 z3² exactly on model (10) (no projection,
-    no saturation). The partial derivatives of α2 are evaluated analytically
-    by the chain rule through the intermediate quantities (see ``_dalpha2``).
+    with ∂α1/∂x1 = −c1 + (1 − κ) b θ̂2 sech²(b v)/a1 and ∂α1/∂yd = c1 + κ b θ̂2 sech²(b v)/a1.
+    With V = z1²/(2 a1) + z2²/2 + z3²/2 + ξ1²/(2γ) + ξ2²/(2β), ξ = θ − θ̂, this gives on
+    model (10) (no projection, no saturation)::
+
+        V' = −c1 z1² − c2 z2² − c3 z3² − θ2 z1 [tanh(b x1) − tanh(b v)] / a1
+
+    The last term is <= 0 for κ in [0, 1] and θ2 >= 0 (tanh increases and x1 − v = κ z1),
+    so V' <= −Σ ci zi²; κ = 0 gives V' = −Σ ci zi² exactly. The partial derivatives of α2
+    are evaluated analytically by forward-mode chain rule through the intermediate
+    quantities (``dalpha2``).
 
     Parameters
     ----------
@@ -270,6 +287,7 @@ def corrected_law(
         [rad/s², rad/s³, rad/s⁴].
     coeffs : KnownCoefficients
     gains : BacksteppingGains
+        Including κ (``kappa``).
     projection : bool, optional
         If True (default), the term ∂α2/∂θ̂ θ̂' in u uses the *applied* rate
         Proj(Γτ3) (:func:`project_theta1`, :func:`project_theta2`) instead of
@@ -277,8 +295,7 @@ def corrected_law(
         active (τ3 does not depend on u, so the projected rate is known before
         u); the only uncancelled term left is -z2 ∂α1/∂θ̂ (Proj(Γτ3) - Γτ3).
         Identical to False while no bound is active. Without it, θ̂1 stuck at
-        0 with an outward update can stall the loop with z ≠ 0 (seen in
-        simulation of the 10 rad/s step from θ̂ = 0).
+        0 with an outward update can stall the loop with z ≠ 0.
 
     Returns
     -------
@@ -289,60 +306,68 @@ def corrected_law(
     a1, a2, a3, a4 = coeffs.a1, coeffs.a2, coeffs.a3, coeffs.a4
     c1, c2, c3 = gains.c1, gains.c2, gains.c3
     gam, bet = gains.gamma, gains.beta
-    a, b = gains.a, gains.b
+    a, b, kappa = gains.a, gains.b, gains.kappa
+    k1 = 1.0 - kappa
     th1, th2 = theta1_hat, theta2_hat
 
     ta = tanh(a * x2)
     sa = 1.0 - ta * ta  # sech²(a x2)
     tb = tanh(b * x1)
     sb = 1.0 - tb * tb  # sech²(b x1)
-
-    # Step 1: α1 cancels the θ̂-part of z1' and adds the ẏd feed-forward.
     z1 = x1 - yd
-    alpha1 = -c1 * z1 + th1 * ta + th2 * tb / a1 + dyd / a1
+    tp = tanh(b * (x1 - kappa * z1))  # the step-1 friction regressor
+    sp = 1.0 - tp * tp
+
+    # Step 1: α1 cancels the θ̂-part of z1' (with the regressor tp) and adds the ẏd feed-forward.
+    alpha1 = -c1 * z1 + th1 * ta + th2 * tp / a1 + dyd / a1
     z2 = x2 - alpha1
-    al1_x1 = -c1 + b * th2 * sb / a1
-    al1_x1x1 = -2.0 * b * b * th2 * tb * sb / a1
+    al1_x1 = -c1 + k1 * b * th2 * sp / a1
+    al1_yd = c1 + kappa * b * th2 * sp / a1
     al1_t1 = ta
-    al1_t2 = tb / a1
+    al1_t2 = tp / a1
     # α1 depends on x2 through θ̂1 tanh(a x2): x3 enters z2' with factor D.
     d = 1.0 - a * th1 * sa
     f1 = a1 * (x2 - th1 * ta) - th2 * tb
 
-    # Tuning functions: τ2 = τ1 + z2 w2 = (ta (a1 g - z1), tb (g - z1/a1)).
+    # Tuning functions: τ2 = τ1 + z2 ∂α1/∂x1 (a1 ta, tb).
     g = z2 * al1_x1
     tau21 = ta * (a1 * g - z1)
-    tau22 = tb * (g - z1 / a1)
+    tau22 = tb * g - z1 * tp / a1
 
     # Step 2.
-    n2 = (
-        -c2 * z2
-        - z1
-        + al1_x1 * f1
-        + al1_t1 * gam * tau21
-        + al1_t2 * bet * tau22
-        + c1 * dyd
-        + d2yd / a1
-    )
+    n2 = (-c2 * z2 - z1 + al1_x1 * f1 + al1_t1 * gam * tau21 + al1_t2 * bet * tau22
+          + al1_yd * dyd + d2yd / a1)
     alpha2 = n2 / d
     z3 = x3 - alpha2
 
-    def _dalpha2(dta, dtb, dz1, dz2, dal1x1, df1, dd, explicit):
-        # Chain rule: partial of α2 = n2/D given the partials of its ingredients
-        # (ta, tb, z1, z2, ∂α1/∂x1, F1, D) and the explicit partial of n2.
+    def dalpha2(dx1: float, dx2: float, dt1: float, dt2: float, dy: float, ddy: float) -> float:
+        # Forward-mode chain rule: the partial of α2 = n2/D along one seed direction
+        # (x1, x2, θ̂1, θ̂2, yd, ẏd), through its ingredients.
+        dta = a * sa * dx2
+        dsa = -2.0 * ta * dta
+        dtb = b * sb * dx1
+        dz1 = dx1 - dy
+        dtp = b * sp * (dx1 - kappa * dz1)
+        dsp = -2.0 * tp * dtp
+        dal1x1 = k1 * b * (dt2 * sp + th2 * dsp) / a1
+        dal1yd = kappa * b * (dt2 * sp + th2 * dsp) / a1
+        dz2 = dx2 - (-c1 * dz1 + dt1 * ta + th1 * dta + (dt2 * tp + th2 * dtp) / a1 + ddy / a1)
+        dd = -a * (dt1 * sa + th1 * dsa)
+        df1 = a1 * (dx2 - dt1 * ta - th1 * dta) - dt2 * tb - th2 * dtb
         dg = dz2 * al1_x1 + z2 * dal1x1
         dtau21 = dta * (a1 * g - z1) + ta * (a1 * dg - dz1)
-        dtau22 = dtb * (g - z1 / a1) + tb * (dg - dz1 / a1)
-        dp = gam * (dta * tau21 + ta * dtau21) + (bet / a1) * (dtb * tau22 + tb * dtau22)
-        dn2 = -c2 * dz2 - dz1 + dal1x1 * f1 + al1_x1 * df1 + dp + explicit
+        dtau22 = dtb * g + tb * dg - (dz1 * tp + z1 * dtp) / a1
+        dn2 = (-c2 * dz2 - dz1 + dal1x1 * f1 + al1_x1 * df1
+               + gam * (dta * tau21 + ta * dtau21) + bet * (dtp * tau22 + tp * dtau22) / a1
+               + dal1yd * dyd + al1_yd * ddy)
         return (dn2 - alpha2 * dd) / d
 
-    al2_x1 = _dalpha2(0.0, b * sb, 1.0, -al1_x1, al1_x1x1, -b * th2 * sb, 0.0, 0.0)
-    al2_x2 = _dalpha2(a * sa, 0.0, 0.0, d, 0.0, a1 * d, 2.0 * a * a * th1 * ta * sa, 0.0)
-    al2_t1 = _dalpha2(0.0, 0.0, 0.0, -ta, 0.0, -a1 * ta, -a * sa, 0.0)
-    al2_t2 = _dalpha2(0.0, 0.0, 0.0, -tb / a1, b * sb / a1, -tb, 0.0, 0.0)
-    al2_yd = _dalpha2(0.0, 0.0, -1.0, -c1, 0.0, 0.0, 0.0, 0.0)
-    al2_dyd = _dalpha2(0.0, 0.0, 0.0, -1.0 / a1, 0.0, 0.0, 0.0, c1)
+    al2_x1 = dalpha2(1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    al2_x2 = dalpha2(0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+    al2_t1 = dalpha2(0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+    al2_t2 = dalpha2(0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
+    al2_yd = dalpha2(0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
+    al2_dyd = dalpha2(0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
     al2_d2yd = 1.0 / (a1 * d)
 
     # Step 3: θ re-enters through ∂α2/∂x1·x1', hence the α2_x1 terms in w3.
@@ -359,18 +384,58 @@ def corrected_law(
         r1, r2 = dtheta1, dtheta2
 
     f3 = a2 * (x2 - th1 * ta) + th2 * tb - a3 * (x1 + x3)
-    alpha2_dot = (
-        al2_x1 * f1
-        + al2_x2 * x3
-        + al2_t1 * r1
-        + al2_t2 * r2
-        + al2_yd * dyd
-        + al2_dyd * d2yd
-        + al2_d2yd * d3yd
-    )
+    alpha2_dot = (al2_x1 * f1 + al2_x2 * x3 + al2_t1 * r1 + al2_t2 * r2
+                  + al2_yd * dyd + al2_dyd * d2yd + al2_d2yd * d3yd)
     # Last term: KKK cross term cancelling -z2 ∂α1/∂θ̂ Γ (τ3 - τ2) left from step 2.
     v = -c3 * z3 - d * z2 - f3 + alpha2_dot + z2 * (al1_t1 * gam * w31 + al1_t2 * bet * w32)
     return ControlOutput(v / a4, z1, z2, z3, dtheta1, dtheta2)
+
+
+def design_model_rhs(x: tuple[float, float, float], theta_hat: tuple[float, float], u: float,
+                     coeffs: KnownCoefficients, gains: BacksteppingGains) -> tuple[float, float, float]:
+    """Right-hand side of the design model (10) with the estimates θ̂ in place of θ.
+
+    Parameters
+    ----------
+    x : tuple of float
+        (x1 [rad/s], x2 [rad], x3 [rad/s]).
+    theta_hat : tuple of float
+        (θ̂1 [rad], θ̂2 [1/s²]).
+    u : float
+        Command u_a [V] (already limited).
+    coeffs : KnownCoefficients
+    gains : BacksteppingGains
+        Only the smoothing slopes a, b are used.
+
+    Returns
+    -------
+    tuple of float
+        (x1' [rad/s²], x2' [rad/s], x3' [rad/s²]).
+    """
+    x1, x2, x3 = x
+    s = x2 - theta_hat[0] * math.tanh(gains.a * x2)
+    f = theta_hat[1] * math.tanh(gains.b * x1)
+    return coeffs.a1 * s - f, x3, coeffs.a2 * s + f - coeffs.a3 * (x1 + x3) + coeffs.a4 * u
+
+
+def predict_state(x: tuple[float, float, float], theta_hat: tuple[float, float], commands: tuple[float, ...],
+                  h: float, coeffs: KnownCoefficients, gains: BacksteppingGains) -> tuple[float, float, float]:
+    """State of the design model (10) after ``len(commands)`` steps of ``h`` [s], θ̂ held.
+
+    One classical RK4 step per command [V], each held over its step, oldest first.
+    Returns (x1 [rad/s], x2 [rad], x3 [rad/s]).
+    """
+    x1, x2, x3 = x
+    f = design_model_rhs
+    for u in commands:
+        k1 = f((x1, x2, x3), theta_hat, u, coeffs, gains)
+        k2 = f((x1 + 0.5 * h * k1[0], x2 + 0.5 * h * k1[1], x3 + 0.5 * h * k1[2]), theta_hat, u, coeffs, gains)
+        k3 = f((x1 + 0.5 * h * k2[0], x2 + 0.5 * h * k2[1], x3 + 0.5 * h * k2[2]), theta_hat, u, coeffs, gains)
+        k4 = f((x1 + h * k3[0], x2 + h * k3[1], x3 + h * k3[2]), theta_hat, u, coeffs, gains)
+        x1 += h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+        x2 += h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        x3 += h / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+    return x1, x2, x3
 
 
 def paper_law(
@@ -515,9 +580,9 @@ def project_rate(theta_hat: float, dtheta: float, lower: float, upper: float) ->
     The update is zeroed when the estimate is at (or beyond) a bound and the
     update points outward; otherwise it is passed unchanged. If the true
     parameter lies in [lower, upper] this never increases ξᵀΓ⁻¹ξ, so it keeps
-    the estimate bounded; note that while it is active the tuning-function
-    cancellations in :func:`corrected_law` (which use the unprojected Γτ3)
-    are not exact.
+    the estimate bounded. While it is active, :func:`corrected_law` (with
+    ``projection=True``) cancels the projected rate in u, so the z3 channel stays
+    exact; the one term left uncancelled is -z2 ∂α1/∂θ̂ (Proj(Γτ3) - Γτ3).
 
     Parameters
     ----------

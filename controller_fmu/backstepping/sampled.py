@@ -1,21 +1,35 @@
-"""The BacksteppingController FMU's sampled-data block: output now, estimates over a step.
+"""The BacksteppingController FMU's sampled-data block: it tolerates the loop delay of hosts and rigs.
 
 :mod:`controller_fmu.backstepping.law` holds the continuous-time control laws; this module
 applies them the way the FMU (:mod:`controller_fmu.backstepping.fmu`) and the project's
-monolithic reference loop do:
+monolithic loop (:mod:`scenarios.monolithic`) do. In ``doStep(t_k, h)`` the block has the
+inputs x_k, the reference at t_k, ``enable`` and ``u_applied`` (the command the switch passes
+to the plant over [t_k, t_k+1]); it then:
 
-* the output ``u_a`` is the law at the current inputs and estimates, limited to ±u_max
-  (direct feedthrough);
-* over a step the inputs are held and the estimates follow the adaptation law, integrated
-  with classical RK4 in substeps of at most ``MAX_SUBSTEP``;
-* ``corrected``: projected rates (θ̂1 in [0, θ1_max], θ̂2 >= 0), frozen while |u| > u_max;
-  ``paper``: the printed law (41) as it stands, no projection and no freeze;
-* disabled (another controller drives the plant): the estimates do not move;
-* disabled, with ``track = True`` (default): the estimates *track* the values that make
-  the design model consistent with the measured state and the voltage actually applied by
-  the other controller (:meth:`BacksteppingLaw.tracked_estimates`), like a PID integrator
-  tracking the applied output. The hand-over then starts from estimates one step old, and
-  the first command equals the applied voltage at an equilibrium (bumpless).
+1. **reads the switch lag** ℓ off ``u_applied`` (enabled only): ``u_applied`` equals the
+   output this block presented ℓ communication points ago (ℓ = 0 under Gauss-Seidel, 1 under
+   Jacobi, where the switch's direct feedthrough adds a step). Only a unique exact match
+   changes ℓ; until one was seen, the block's own outputs stand in for ``u_applied``;
+2. **updates the estimates**: enabled, one Euler step of the projected adaptation law at the
+   *measured* state, frozen while |u| > u_max and while |x1| < ``adapt_min_speed`` (near zero
+   speed the load sticks and the shaft crosses the gap, where the smooth model (10) is wrong
+   and adapting winds θ̂2 up); disabled, with ``track``, the estimates track the values that
+   make the design model consistent with the voltage the other controller applies
+   (:meth:`BacksteppingLaw.tracked_estimates`): the hand-over is bumpless;
+3. **computes the next output**: the design model (10) with the new θ̂ predicts the state at
+   the instant the new command reaches the plant, n = 1 + ℓ + ``loop_delay`` steps ahead,
+   from x_k and the commands already on their way (the received ``u_applied`` and this block's
+   outputs not yet applied); the law is evaluated there, with the reference extrapolated by
+   n·h, limited to ±u_max, and presented as ``u_a`` from t_k+1 on.
+
+So ``u_a`` has **no direct feedthrough** (``dependencies=""``): every host ordering sees the
+same loop through the controller, and the prediction makes up for the step that costs.
+``loop_delay`` declares extra steps between the switch output and the plant that the block
+cannot see (a rig's computation delay, a sensor filter, a delay block); 0 in simulation.
+
+The paper variant applies the printed law (41) as it stands (no projection, no freeze).
+The prediction, the output timing, the freezes, Euler and the limit are outside the
+continuous-time Lyapunov proof: README.md has what they do, measured.
 """
 
 from __future__ import annotations
@@ -29,12 +43,14 @@ from fmu_common import rig, rules
 from . import law as bs
 
 CORRECTED, PAPER = 0, 1
-MAX_SUBSTEP = 1e-3  # s
+#: Largest switch lag looked for [steps]; Gauss-Seidel gives 0, Jacobi 1.
+MAX_LAG = 3
 
 #: The rules of the block's options and initial estimates (the gains' are in :mod:`.law`).
 LIMITS: dict[str, rules.Range | frozenset[int]] = {
     "variant": frozenset({CORRECTED, PAPER}), "paper_reading": rules.Range(0, 1), "u_max": rules.POSITIVE,
-    "theta1_0": rules.ANY, "theta2_0": rules.ANY,
+    "theta1_0": rules.ANY, "theta2_0": rules.ANY, "loop_delay": rules.Range(0, 50),
+    "adapt_min_speed": rules.NON_NEGATIVE,
 }
 #: The corrected variant keeps θ̂1 in [0, θ1_max] and θ̂2 >= 0: it must start there.
 CONSTRAINTS = (
@@ -54,15 +70,66 @@ class Reference(NamedTuple):
     d3yd: float = 0.0
 
 
+def reference_ahead(ref: Reference, tau: float) -> Reference:
+    """The reference ``tau`` [s] (>= 0) ahead, by its Taylor polynomial (exact for a cubic; y⃛d held)."""
+    if tau == 0.0:
+        return ref
+    y, d1, d2, d3 = ref
+    return Reference(y + tau * (d1 + tau * (0.5 * d2 + tau * d3 / 6.0)),
+                     d1 + tau * (d2 + 0.5 * tau * d3), d2 + tau * d3, d3)
+
+
+class SampledState(NamedTuple):
+    """Complete state of the block (what the FMU saves and restores).
+
+    Attributes
+    ----------
+    theta : tuple of float
+        Estimates (θ̂1 [rad], θ̂2 [1/s²]).
+    outputs : tuple of float
+        The presented commands u_a [V], newest first: ``outputs[0]`` is u_a now.
+    applied : tuple of float
+        The received ``u_applied`` [V], newest first.
+    lag : int
+        The switch lag ℓ in use [steps].
+    lag_known : bool
+        Whether ℓ was read off ``u_applied`` at least once.
+    """
+
+    theta: tuple[float, float]
+    outputs: tuple[float, ...]
+    applied: tuple[float, ...]
+    lag: int
+    lag_known: bool
+
+
 @dataclass(frozen=True)
 class BacksteppingLaw:
-    """Known coefficients, gains and options of one controller."""
+    """Known coefficients, gains and options of one controller.
+
+    Attributes
+    ----------
+    coeffs : KnownCoefficients
+    gains : BacksteppingGains
+    variant : int
+        CORRECTED (default) or PAPER.
+    reading : int
+        Sub-option of the paper variant (README.md).
+    u_max : float
+        Output limit [V].
+    loop_delay : int
+        Extra steps between the switch output and the plant, declared [steps], >= 0.
+    adapt_min_speed : float
+        No adaptation while |x1| < adapt_min_speed [rad/s] (corrected variant; 0: never frozen).
+    """
 
     coeffs: bs.KnownCoefficients
     gains: bs.BacksteppingGains
     variant: int = CORRECTED
-    reading: int = 0  # sub-option of the paper variant, see README.md
+    reading: int = 0
     u_max: float = rig.U_A_MAX
+    loop_delay: int = 0
+    adapt_min_speed: float = 1.0
 
     def evaluate(self, x: tuple[float, float, float], theta: tuple[float, float], ref: Reference) -> bs.ControlOutput:
         """The law at state ``x = (x1, x2, x3)`` and estimates ``theta``, unsaturated."""
@@ -74,11 +141,13 @@ class BacksteppingLaw:
         """The applied command: ``u`` limited to ±u_max [V]."""
         return min(max(float(out.u), -self.u_max), self.u_max)
 
-    def rates(self, x: tuple[float, float, float], theta: tuple[float, float], ref: Reference) -> tuple[float, float]:
-        """dθ̂/dt as applied."""
-        out = self.evaluate(x, theta, ref)
+    def rates(self, x: tuple[float, float, float], theta: tuple[float, float],
+              out: bs.ControlOutput) -> tuple[float, float]:
+        """dθ̂/dt as applied, from ``out`` (the law at x, θ̂): projected, frozen while saturated or slow."""
         if self.variant == PAPER:
             return float(out.dtheta1), float(out.dtheta2)
+        if abs(x[0]) < self.adapt_min_speed:
+            return 0.0, 0.0
         return bs.adaptation_rates(out, *theta, self.gains, self.u_max)
 
     def tracked_estimates(self, x: tuple[float, float, float], theta: tuple[float, float], ref: Reference,
@@ -104,23 +173,85 @@ class BacksteppingLaw:
             t1, t2 = bs.clamp(t1, 0.0, self.gains.theta1_max), max(t2, 0.0)
         return t1, t2
 
-    def advance(self, x: tuple[float, float, float], theta: tuple[float, float], ref: Reference,
-                h: float) -> tuple[float, float]:
-        """Estimates after ``h`` seconds with ``x`` and ``ref`` held."""
-        n = max(1, math.ceil(h / MAX_SUBSTEP - 1e-9))
-        dt = h / n
-        t1, t2 = theta
-        for _ in range(n):
-            k1 = self.rates(x, (t1, t2), ref)
-            k2 = self.rates(x, (t1 + 0.5 * dt * k1[0], t2 + 0.5 * dt * k1[1]), ref)
-            k3 = self.rates(x, (t1 + 0.5 * dt * k2[0], t2 + 0.5 * dt * k2[1]), ref)
-            k4 = self.rates(x, (t1 + dt * k3[0], t2 + dt * k3[1]), ref)
-            t1 += dt / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-            t2 += dt / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-            if self.variant == CORRECTED:
-                # a projected rate can still overshoot a bound within one RK step
-                t1 = bs.clamp(t1, 0.0, self.gains.theta1_max)
-                t2 = max(t2, 0.0)
+    def advance(self, x: tuple[float, float, float], theta: tuple[float, float], ref: Reference, h: float,
+                out: bs.ControlOutput | None = None) -> tuple[float, float]:
+        """Estimates after ``h`` seconds with ``x`` and ``ref`` held: one Euler step of the applied rate.
+
+        ``out`` is the law at (x, θ̂, ref) when the caller has it already. With the default
+        (slow) adaptation gains Euler differs from classical RK4 over the step by < 1e-6 rad in
+        θ̂1 and < 0.02 1/s² in θ̂2 over a 20 s tracking run (< 2e-4 V in u).
+        """
+        r1, r2 = self.rates(x, theta, out or self.evaluate(x, theta, ref))
+        t1, t2 = theta[0] + h * r1, theta[1] + h * r2
+        if self.variant == CORRECTED:
+            # a projected rate can still step past a bound
+            t1, t2 = bs.clamp(t1, 0.0, self.gains.theta1_max), max(t2, 0.0)
         if not (math.isfinite(t1) and math.isfinite(t2)):
             raise ValueError(f"the estimates became non-finite (theta1_hat = {t1!r}, theta2_hat = {t2!r})")
         return t1, t2
+
+    # ------------------------------------------------------------------ the block
+    def initial_state(self, theta0: tuple[float, float], x: tuple[float, float, float],
+                      ref: Reference) -> SampledState:
+        """State at initialization: u_a(t0) is the law at the initial inputs (no prediction yet)."""
+        u0 = self.command(self.evaluate(x, theta0, ref))
+        n = MAX_LAG + self.loop_delay + 2
+        return SampledState((float(theta0[0]), float(theta0[1])), (u0,) * n, (u0,) * n, 0, False)
+
+    def plant_commands(self, st: SampledState, applied: tuple[float, ...], lag: int,
+                       trust_applied: bool) -> tuple[float, ...]:
+        """Commands the plant receives over [t_k+i, t_k+i+1], i = 0 .. ℓ + loop_delay, oldest first.
+
+        The plant gets switch.u(t_k+i−N), N = loop_delay. switch.u(t_k+j) is the received
+        ``u_applied`` of step k+j for j <= 0, and this block's output o_(k+j−ℓ) otherwise (and
+        also for j <= 0 when ``trust_applied`` is false).
+        """
+        cmds = []
+        for i in range(1 + lag + self.loop_delay):
+            j = i - self.loop_delay
+            cmds.append(applied[-j] if (j <= 0 and trust_applied) else st.outputs[lag - j])
+        return tuple(cmds)
+
+    def step(self, st: SampledState, x: tuple[float, float, float], ref: Reference, enable: bool,
+             u_applied: float, h: float, track: bool = True, out: bs.ControlOutput | None = None) -> SampledState:
+        """The block's doStep(t_k, h): the lag, the estimates and the output for t_k+1.
+
+        Parameters
+        ----------
+        st : SampledState
+            State at t_k.
+        x : tuple of float
+            Measured (x1 [rad/s], x2 [rad], x3 [rad/s]) at t_k.
+        ref : Reference
+            Reference at t_k.
+        enable : bool
+            True while this controller drives the plant.
+        u_applied : float
+            Command applied by the switch over [t_k, t_k+1] [V].
+        h : float
+            Communication step [s].
+        track : bool
+            While disabled: track the estimates (True) or hold them.
+        out : ControlOutput, optional
+            The law at (x, st.theta, ref), if the caller has it.
+
+        Returns
+        -------
+        SampledState
+            State at t_k+1.
+        """
+        applied = (float(u_applied),) + st.applied[:-1]
+        lag, known = st.lag, st.lag_known
+        if enable:
+            hits = [i for i in range(MAX_LAG + 1) if st.outputs[i] == u_applied]
+            if len(hits) == 1:
+                lag, known = hits[0], True
+            theta = self.advance(x, st.theta, ref, h, out)
+        elif track:
+            theta = self.tracked_estimates(x, st.theta, ref, u_applied)
+        else:
+            theta = st.theta
+        cmds = self.plant_commands(st, applied, lag, known or not enable)
+        x_pred = bs.predict_state(x, theta, cmds, h, self.coeffs, self.gains)
+        u_next = self.command(self.evaluate(x_pred, theta, reference_ahead(ref, len(cmds) * h)))
+        return SampledState(theta, (u_next,) + st.outputs[:-1], applied, lag, known)

@@ -22,7 +22,7 @@ the internal reference, ``y_d``. Parameters: ``t_switch`` (and the reference's),
 parameter of the embedded FMUs keeps its default.
 
 Ordering: the container steps its FMUs in its default *parallel* (mono-thread) mode, a
-**Jacobi** scheme: at each internal step (0.5 ms) every FMU gets its inputs from the outputs
+**Jacobi** scheme: at each internal step (1 ms) every FMU gets its inputs from the outputs
 read after the previous step, then every FMU does ``doStep``, then every output is read.
 Before the first step the container propagates the links once in initialization mode in a
 topological order of the FMUs (a loop is cut before its first FMU in the configuration:
@@ -68,9 +68,11 @@ OUTPUTS: tuple[tuple[str, str], ...] = (
 )
 REFERENCE_PARAMETERS = ("y0", "amplitude", "period", "t_ref")
 EXTERNAL_REFERENCE = ("y_d", "dy_d", "d2y_d", "d3y_d")
-# Internal step: under Jacobi's extra sample of delay the backstepping loop chatters at 1 ms
-# (INTEROP.md); at 0.5 ms it is smooth. A host steps the container at any multiple of it.
-STEP = 5e-4
+# Internal step: the communication step users run. Under the container's Jacobi ordering the
+# backstepping loop holds at 1 ms (its output has no feedthrough and its prediction covers the
+# switch's extra step: controller_fmu/backstepping/README.md). A host steps the container at
+# any multiple of it.
+STEP = 1e-3
 #: Container model identifier -> kind of reference (see the module docstring).
 CONTAINERS = {"ClosedLoop": "internal", "ClosedLoopExternalReference": "external"}
 NAMES = {kind: name for name, kind in CONTAINERS.items()}

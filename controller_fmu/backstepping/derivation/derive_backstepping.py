@@ -3,9 +3,10 @@
 Run as ``python -m controller_fmu.backstepping.derivation.derive_backstepping``.
 
 The corrected design is *derived* here step by step with the chain rule
-(tuning functions of Krstić, Kanellakopoulos and Kokotović), then
-V' + c1 z1² + c2 z2² + c3 z3² is formed on model (10) with the true θ and
-simplified; it is exactly 0. The same residual is formed for the printed
+(tuning functions of Krstić, Kanellakopoulos and Kokotović), with the step-1 friction
+regressor tanh(b (x1 − κ z1)), then V' + c1 z1² + c2 z2² + c3 z3² is formed on model (10)
+with the true θ and simplified: it is exactly −θ2 z1 [tanh(b x1) − tanh(b (x1 − κ z1))] / a1,
+which is <= 0 for κ in [0, 1] (and 0 for κ = 0). The same residual is formed for the printed
 law (38) + (41) of the paper, where it is not 0.
 
 Not part of the FMU runtime (needs sympy).
@@ -27,9 +28,12 @@ yd, dyd, d2yd, d3yd = sp.symbols("y_d dy_d d2y_d d3y_d", real=True)
 a1, a3, a4 = sp.symbols("a1 a3 a4", positive=True)
 a2 = sp.Symbol("a2", negative=True)
 a, b, c1, c2, c3, gam, bet = sp.symbols("a b c1 c2 c3 gamma beta", positive=True)
+kappa = sp.Symbol("kappa", nonnegative=True)  # step-1 friction regressor tanh(b (x1 - kappa z1))
 u = sp.Symbol("u", real=True)
-# Stand-ins for tanh(a x2), tanh(b x1) used only for simplification.
-Ta, Tb = sp.symbols("T_a T_b", real=True)
+# Stand-ins for tanh(a x2), tanh(b x1), tanh(b v) used only for simplification.
+Ta, Tb, Tp = sp.symbols("T_a T_b T_p", real=True)
+#: v = x1 - κ z1: the argument of the step-1 friction regressor.
+V_ARG = x1 - kappa * (x1 - yd)
 
 X = (x1, x2, x3)
 THETA_HAT = (th1h, th2h)
@@ -69,8 +73,9 @@ def at_estimate(expr: sp.Expr) -> sp.Expr:
 
 
 def to_poly_vars(expr: sp.Expr) -> sp.Expr:
-    """Write tanh(a x2), tanh(b x1) as symbols so the result is rational."""
-    return expr.subs({sp.tanh(a * x2): Ta, sp.tanh(b * x1): Tb})
+    """Write tanh(a x2), tanh(b x1), tanh(b v) as symbols so the result is rational."""
+    return expr.subs({sp.tanh(a * x2): Ta, sp.tanh(b * x1): Tb, sp.tanh(b * V_ARG): Tp,
+                      sp.tanh(sp.expand(b * V_ARG)): Tp})
 
 
 @functools.cache
@@ -86,11 +91,14 @@ def corrected_design() -> dict[str, sp.Expr]:
     thdot_sym = sp.symbols("dtheta1_hat dtheta2_hat", real=True)
     f_true = plant_rhs(THETA, u)
 
-    # Step 1: (1/a1) z1 z1' with θ = θ̂ must equal -c1 z1² + z1 z2, z2 = x2 - α1.
+    # Step 1: (1/a1) z1 z1' with θ = θ̂ must equal -c1 z1² + z1 z2, z2 = x2 - α1; the
+    # friction regressor α1 cancels is tanh(b v), v = x1 - κ z1, instead of tanh(b x1) (κ = 0).
     z1 = x1 - yd
     z1dot = total_derivative(z1, f_true, thdot_sym)
-    alpha1 = sp.expand(x2 - c1 * z1 - at_estimate(z1dot) / a1)
-    tau1 = tuple(z1 / a1 * w for w in regressor(z1dot))
+    tp = sp.tanh(b * V_ARG)
+    alpha1 = sp.expand(x2 - c1 * z1 - at_estimate(z1dot) / a1 + th2h * (tp - sp.tanh(b * x1)) / a1)
+    w1 = regressor(z1dot)
+    tau1 = (z1 / a1 * w1[0], -z1 * tp / a1)
 
     # Step 2: z2' is affine in x3 with coefficient D = 1 - ∂α1/∂x2 (α1 depends on x2).
     z2 = x2 - alpha1
@@ -154,16 +162,27 @@ def lyapunov_residual(z, dtheta, u_law, ref_constant: bool = False) -> sp.Expr:
     return vdot + c1 * z1**2 + c2 * z2**2 + c3 * z3**2
 
 
-def check_corrected_design() -> sp.Expr:
+def check_corrected_design(general_kappa: bool = False) -> sp.Expr:
     """Simplified Lyapunov residual of the corrected design; must be exactly 0.
+
+    Parameters
+    ----------
+    general_kappa : bool
+        False: κ = 0, where V' + Σ ci zi² = 0. True: any κ, where the residual is
+        V' + Σ ci zi² + θ2 z1 [tanh(b x1) − tanh(b v)] / a1 (the κ term, <= 0 for κ in [0, 1],
+        moved to the left); much slower (three tanh stand-ins instead of two).
 
     Returns
     -------
     sympy.Expr
-        V' + c1 z1² + c2 z2² + c3 z3² after cancellation (0 for a correct design).
+        The residual after cancellation (0 for a correct design).
     """
     d = corrected_design()
     res = lyapunov_residual((d["z1"], d["z2"], d["z3"]), d["dtheta"], d["u"])
+    if general_kappa:
+        res = res + th2 * d["z1"] * (sp.tanh(b * x1) - sp.tanh(b * V_ARG)) / a1
+    else:
+        res = res.subs(kappa, 0)
     # After differentiation tanh only appears as tanh(a x2), tanh(b x1): a
     # rational function in (Ta, Tb, ...) that cancel() decides exactly.
     num, _den = sp.fraction(sp.together(to_poly_vars(res)))
@@ -231,7 +250,11 @@ def main() -> None:
     print(f"  alpha2: {sp.count_ops(d['alpha2'])} operations, u: {sp.count_ops(d['u'])} operations")
     t1 = time.perf_counter()
     res = check_corrected_design()
-    print(f"Residual V' + c1 z1^2 + c2 z2^2 + c3 z3^2 (corrected design) = {res}"
+    print(f"Residual V' + c1 z1^2 + c2 z2^2 + c3 z3^2 (corrected design, kappa = 0) = {res}"
+          f"   [{time.perf_counter() - t1:.1f} s]")
+    t1 = time.perf_counter()
+    res = check_corrected_design(general_kappa=True)
+    print(f"Residual V' + c1 z1^2 + c2 z2^2 + c3 z3^2 + theta2 z1 (tanh(b x1) - tanh(b v))/a1 (any kappa) = {res}"
           f"   [{time.perf_counter() - t1:.1f} s]")
     point = {x1: 9.0, x2: 0.04, x3: 0.5, yd: 10.0}
     for reading in (0, 1):
