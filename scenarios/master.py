@@ -38,6 +38,7 @@ import ctypes
 import hashlib
 import math
 import shutil
+import tempfile
 from collections import defaultdict, deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -85,14 +86,25 @@ class Component:
     c: Any = None  # the fmi2Component while instantiated
 
 
-def extracted(path: Path) -> str:
-    """Extraction folder of an FMU, reused while the FMU file is unchanged."""
+def extracted(path: Path, into: Path = EXTRACT_DIR) -> str:
+    """Extraction folder of an FMU under ``into``, reused while the FMU file is unchanged.
+
+    Safe when several processes extract the same FMU at once (the workers of a sweep): each
+    unzips into its own temporary folder beside the target and renames it into place, so the
+    target appears complete or not at all; a process that loses the race drops its copy.
+    """
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
-    target = EXTRACT_DIR / f"{path.stem}-{digest}"
+    target = Path(into) / f"{path.stem}-{digest}"
     if not (target / "modelDescription.xml").exists():
-        tmp = Path(extract(str(path)))
         target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.move(str(tmp), target)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}-", dir=target.parent))
+        extract(str(path), unzipdir=str(tmp))
+        try:
+            tmp.rename(target)
+        except OSError:  # another process renamed its copy first
+            shutil.rmtree(tmp, ignore_errors=True)
+            if not (target / "modelDescription.xml").exists():
+                raise
     return str(target)
 
 
@@ -118,6 +130,8 @@ class Master:
         ``"gauss-seidel"`` or ``"jacobi"``.
     fmu_dir : Path
         Where the FMUs are.
+    extract_dir : Path, optional
+        Where they are unzipped (default ``fmus/.extracted``); a sweep's worker uses its own.
     delays : dict, optional
         ``"plant.u_a" -> N``: N >= 0 extra steps of delay on the connection into that input.
 
@@ -133,7 +147,8 @@ class Master:
 
     def __init__(self, components: dict[str, str], connections: list[tuple[str, str]],
                  parameters: dict[str, Any] | None = None, ordering: str = "gauss-seidel",
-                 fmu_dir: Path = FMU_DIR, delays: dict[str, int] | None = None) -> None:
+                 fmu_dir: Path = FMU_DIR, delays: dict[str, int] | None = None,
+                 extract_dir: Path = EXTRACT_DIR) -> None:
         if ordering not in ("gauss-seidel", "jacobi"):
             raise MasterError(f"unknown ordering '{ordering}' (gauss-seidel or jacobi)")
         self.ordering = ordering
@@ -149,7 +164,7 @@ class Master:
             for u in md.outputs:
                 if u.dependencies is None:  # undeclared: direct feedthrough from every input
                     feed[u.variable.name] = {v.name for v in md.modelVariables if v.causality == "input"}
-            fmu = FMU2Slave(guid=md.guid, unzipDirectory=extracted(path),
+            fmu = FMU2Slave(guid=md.guid, unzipDirectory=extracted(path, extract_dir),
                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
             self.components[name] = Component(name, path, fmu, variables, feed, deque(maxlen=_LOG_LINES))
         self._by_instance = {name.encode(): comp for name, comp in self.components.items()}
