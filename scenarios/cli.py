@@ -6,9 +6,14 @@
     python -m scenarios build [MODEL ...]
     python -m scenarios libcosim NAME --out FILE.csv [--stop-time T] [--step H] [--set ...] [--record A,B]
     python -m scenarios crosscheck --out DIR [--no-check]
+    python -m scenarios sweep STUDY [--stop-time T] [--step H] [--set ...] [--ordering ...] [--workers N]
+                                    [--scheduler tcp://HOST:PORT] [--out DIR] [--grid COMP.PARAM=START:STOP:COUNT ...]
+                                    [--sample COMP.PARAM=normal:MU:SIGMA|uniform:LOW:HIGH ...] [--samples N]
+                                    [--seed S] [--no-plot] [--no-progress]
 
 Each subcommand's work is done by the module of its job (:mod:`scenarios.run`,
-:mod:`scenarios.build`, :mod:`scenarios.interop`); this module only parses and prints.
+:mod:`scenarios.build`, :mod:`scenarios.interop`, :mod:`scenarios.sweep`); this module only parses and
+prints.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import argparse
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -39,15 +45,45 @@ def parse_value(text: str) -> Any:
         raise ValueError(f"'{text}' is not a number or true/false") from None
 
 
-def assignment(text: str) -> tuple[str, Any]:
-    """``comp.param=value`` as a (name, value) pair, for argparse."""
+def _assigned(text: str, parse: Callable[[str], Any], form: str = "value") -> tuple[str, Any]:
+    """``comp.param=<form>`` as (name, ``parse(<form>)``), for argparse."""
     if "=" not in text or "." not in text.split("=", 1)[0]:
-        raise argparse.ArgumentTypeError(f"'{text}' is not of the form component.param=value")
+        raise argparse.ArgumentTypeError(f"'{text}' is not of the form component.param={form}")
     key, value = text.split("=", 1)
     try:
-        return key.strip(), parse_value(value)
+        return key.strip(), parse(value)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def assignment(text: str) -> tuple[str, Any]:
+    """``comp.param=value`` as a (name, value) pair, for argparse."""
+    return _assigned(text, parse_value)
+
+
+def grid_axis(text: str) -> tuple[str, tuple[float, ...]]:
+    """``comp.param=start:stop:count`` as (name, values), for argparse."""
+    from .sweep.studies import parse_axis
+
+    return _assigned(text, parse_axis, "start:stop:count")
+
+
+def sample(text: str) -> tuple[str, Any]:
+    """``comp.param=normal:mu:sigma`` or ``=uniform:low:high`` as (name, Distribution), for argparse."""
+    from .sweep.studies import Distribution
+
+    return _assigned(text, Distribution.parse, "normal:mu:sigma or uniform:low:high")
+
+
+def count(text: str) -> int:
+    """A whole number >= 1, for argparse."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text} must be >= 1")
+    return value
 
 
 def positive(text: str) -> float:
@@ -68,9 +104,14 @@ def _scenario(name: str):
 
 
 def _list(_args: argparse.Namespace) -> int:
-    width = max(map(len, SCENARIOS))
+    from .sweep.studies import STUDIES
+
+    width = max(map(len, [*SCENARIOS, *STUDIES]))
     for name, s in SCENARIOS.items():
         print(f"{name.ljust(width)}  {s.stop_time:g} s  {s.description}")
+    print("\nstudies (python -m scenarios sweep NAME):")
+    for name, st in STUDIES.items():
+        print(f"{name.ljust(width)}  {st.description}")
     return 0
 
 
@@ -140,13 +181,44 @@ def _crosscheck(args: argparse.Namespace) -> int:
     return 1 if problems else 0
 
 
-def _run_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("name", help="scenario name, see `list`")
+def _sweep(args: argparse.Namespace) -> int:
+    from .sweep.run import run_sweep
+    from .sweep.studies import study
+
+    st = study(args.name).with_options(grid=dict(args.grid), samples=dict(args.sample), n_samples=args.samples,
+                                       seed=args.seed)
+    out = Path(args.out or Path("out") / "sweep" / st.name)
+    started = time.perf_counter()
+    report = run_sweep(st, out, stop_time=args.stop_time, step=args.step, overrides=dict(args.set),
+                       ordering=args.ordering, workers=args.workers, scheduler=args.scheduler,
+                       progress=False if args.no_progress else None, plot=not args.no_plot)
+    print(f"{st.name}: {len(report.specs)} runs, {report.resumed} found in {out}, {report.counts.total} run now "
+          f"({report.counts})")
+    print(report.summary)
+    if report.table:
+        print(f"table:  {report.table}")
+    if report.figure:
+        print(f"figure: {report.figure}")
+    print(f"({time.perf_counter() - started:.1f} s)")
+    if report.counts.interrupted:
+        print(f"interrupted: {len(report.rows)} of {len(report.specs)} runs stored; the same command resumes",
+              file=sys.stderr)
+        return 130
+    return 0
+
+
+def _run_options(p: argparse.ArgumentParser, what: str = "scenario name, see `list`") -> None:
+    p.add_argument("name", help=what)
     p.add_argument("--stop-time", type=positive,
                    help="shorter or longer run [s]; the switch instant and phases scale with it")
     p.add_argument("--step", type=positive, help="communication step [s] (default 1e-3)")
     p.add_argument("--set", action="append", default=[], type=assignment, metavar="COMP.PARAM=VALUE",
                    help="override a parameter, e.g. --set plant.delta=0.03 (repeatable)")
+
+
+def _ordering_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ordering", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+                   help="the master's evaluation order (default gauss-seidel)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -158,8 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     p_run = sub.add_parser("run", help="run a scenario (builds missing FMUs first)")
     _run_options(p_run)
     p_run.add_argument("--out", help="output folder (default out/NAME)")
-    p_run.add_argument("--ordering", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
-                       help="the master's evaluation order (default gauss-seidel)")
+    _ordering_option(p_run)
     p_run.add_argument("--no-plot", action="store_true", help="skip the figure")
     p_run.set_defaults(func=_run)
 
@@ -177,6 +248,24 @@ def main(argv: list[str] | None = None) -> int:
     p_xc.add_argument("--out", type=Path, required=True, help="folder of the cross-check tree")
     p_xc.add_argument("--no-check", action="store_true", help="only export, do not run FMPy's cross-check")
     p_xc.set_defaults(func=_crosscheck)
+
+    p_sw = sub.add_parser("sweep", help="run a robustness study (parameter grid, Monte Carlo) on Dask; "
+                          "rerun to resume")
+    _run_options(p_sw, "study name (see `list`), or a scenario's name to sweep it with --grid/--sample")
+    _ordering_option(p_sw)
+    p_sw.add_argument("--out", help="output folder, also what a rerun resumes (default out/sweep/STUDY)")
+    p_sw.add_argument("--workers", type=count, help="worker processes of the local cluster (default: one per core)")
+    p_sw.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask cluster instead")
+    p_sw.add_argument("--grid", action="append", default=[], type=grid_axis, metavar="COMP.PARAM=START:STOP:COUNT",
+                      help="grid axis, both ends included; replaces the study's axis of that parameter (repeatable)")
+    p_sw.add_argument("--sample", action="append", default=[], type=sample,
+                      metavar="COMP.PARAM=normal:MU:SIGMA|uniform:LOW:HIGH",
+                      help="Monte Carlo distribution; replaces the study's for that parameter (repeatable)")
+    p_sw.add_argument("--samples", type=count, help="Monte Carlo draws (default: the study's)")
+    p_sw.add_argument("--seed", type=int, help="seed of the draws (default: the study's)")
+    p_sw.add_argument("--no-plot", action="store_true", help="skip the figure")
+    p_sw.add_argument("--no-progress", action="store_true", help="no progress bar (default: on a terminal)")
+    p_sw.set_defaults(func=_sweep)
 
     args = parser.parse_args(argv)
     try:

@@ -1,0 +1,165 @@
+"""Run a sweep's runs on dask.distributed and store each row as it finishes.
+
+pythonfmu FMUs hold the GIL while they step, so threads would not run in parallel: every
+worker is a process with one thread. By default :func:`connect` starts a ``LocalCluster``;
+with a scheduler address the same runs go to an existing cluster. The FMU files are
+scattered once to every worker with the tasks (:class:`~scenarios.sweep.worker.FmuBundle`),
+so remote workers need the project installed but no shared folder.
+
+Ctrl-C (or SIGTERM) stops a sweep cleanly: the rows already finished are kept (also those
+finished but not yet collected), the other tasks are cancelled, and a local cluster is shut
+down. The store then holds everything a rerun needs to resume.
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+from distributed import Client, Future, LocalCluster, as_completed
+from tqdm import tqdm
+
+from ..paths import FMU_DIR
+from . import worker
+from .plan import RunSpec
+from .store import ResultStore
+
+
+@dataclass
+class Counts:
+    """Runs by status, for the progress bar and the final line."""
+
+    ok: int = 0
+    diverged: int = 0
+    failed: int = 0
+    interrupted: bool = False
+
+    def add(self, status: str) -> None:
+        """Count one row of ``status``."""
+        setattr(self, status, getattr(self, status) + 1)
+
+    @property
+    def total(self) -> int:
+        """Runs counted."""
+        return self.ok + self.diverged + self.failed
+
+    def __str__(self) -> str:
+        return f"ok={self.ok} diverged={self.diverged} failed={self.failed}"
+
+
+@contextmanager
+def connect(workers: int | None = None, scheduler: str | None = None) -> Iterator[Client]:
+    """A Dask client: on the cluster at ``scheduler`` (``tcp://host:port``), else on a new
+    ``LocalCluster`` of ``workers`` single-threaded processes, shut down on exit."""
+    if scheduler:
+        with Client(scheduler) as client:
+            yield client
+        return
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    try:
+        with Client(cluster) as client:
+            yield client
+    finally:
+        cluster.close()
+
+
+@contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    # SIGTERM (a batch system's stop) takes the same clean path as Ctrl-C
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(_signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _row_of(future: Future, spec: RunSpec) -> dict[str, Any]:
+    try:
+        return future.result()
+    except Exception as exc:  # the task itself died (e.g. its worker process crashed: KilledWorker)
+        return worker.row(spec, worker.FAILED, f"{type(exc).__name__}: {exc}", None, float("nan"), where="?")
+
+
+def execute(specs: list[RunSpec], store: ResultStore, client: Client, progress: bool | None = None,
+            done: Counts | None = None, total: int | None = None,
+            on_rows: Callable[[list[dict[str, Any]]], None] | None = None) -> Counts:
+    """Run ``specs`` on ``client``'s cluster, appending each batch of finished rows to ``store``.
+
+    Parameters
+    ----------
+    specs : list of RunSpec
+        The runs to do now (a resumed sweep passes only those without a row).
+    store : ResultStore
+        Where the rows go, as they finish.
+    client : distributed.Client
+    progress : bool or None
+        Show a tqdm bar (ETA, counts by status); None: only on a terminal.
+    done : Counts, optional
+        Rows already in the store, shown in the bar's counts.
+    total : int, optional
+        Runs of the whole sweep, for the bar (default ``len(specs)`` plus ``done``).
+    on_rows : callable, optional
+        Called with each stored batch (tests use it to follow a sweep).
+
+    Returns
+    -------
+    Counts
+        The runs done now, by status; ``interrupted`` after Ctrl-C or SIGTERM.
+    """
+    counts = Counts()
+    if not specs:
+        return counts
+    before = done or Counts()
+    models = {m for s in specs for m in s.scenario.components.values()}
+    bundle = client.scatter(worker.FmuBundle.from_dir(models, FMU_DIR), broadcast=True, hash=False)
+    token = secrets.token_hex(4)  # task keys unique on a shared scheduler
+    futures = {}
+    for spec in specs:
+        f = client.submit(worker.run, spec, bundle, key=f"sweep-{spec.run_id}-{token}", pure=False)
+        futures[f.key] = (f, spec)
+    total = total or len(specs) + before.total
+    bar = tqdm(total=total, initial=before.total, unit="run", disable=None if progress is None else not progress,
+               mininterval=0.5, dynamic_ncols=True)
+    collected: set[str] = set()
+
+    def keep(batch: list[Future]) -> None:
+        rows = [_row_of(f, futures[f.key][1]) for f in batch if f.key not in collected]
+        if not rows:
+            return
+        store.append(rows)
+        collected.update(f.key for f in batch)
+        for r in rows:
+            counts.add(r["status"])
+        if on_rows:
+            on_rows(rows)
+        bar.update(len(rows))
+        bar.set_postfix(ok=before.ok + counts.ok, diverged=before.diverged + counts.diverged,
+                        failed=before.failed + counts.failed, refresh=False)
+
+    try:
+        with _sigterm_as_interrupt():
+            for batch in as_completed([f for f, _ in futures.values()]).batches():
+                keep(batch)
+    except KeyboardInterrupt:
+        counts.interrupted = True
+        # rows that finished while we waited are kept too; the rest is cancelled
+        keep([f for f, _ in futures.values() if f.status in ("finished", "error")])
+        client.cancel([f for f, _ in futures.values() if f.key not in collected], force=True)
+    finally:
+        bar.close()
+        bundle.release()
+    return counts
