@@ -13,6 +13,7 @@ down. The store then holds everything a rerun needs to resume.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import secrets
 import signal
@@ -61,8 +62,9 @@ def connect(workers: int | None = None, scheduler: str | None = None) -> Iterato
         with Client(scheduler) as client:
             yield client
         return
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+    with _sigint_ignored():  # the worker processes inherit it: Ctrl-C in a terminal is the client's to handle
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
     try:
         with Client(cluster) as client:
             yield client
@@ -71,20 +73,27 @@ def connect(workers: int | None = None, scheduler: str | None = None) -> Iterato
 
 
 @contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    # SIGTERM (a batch system's stop) takes the same clean path as Ctrl-C
-    if threading.current_thread() is not threading.main_thread():
+def _signal_handler(signum: int, handler: Any) -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():  # only the main thread may set handlers
         yield
         return
-
-    def handler(_signum: int, _frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, handler)
+    previous = signal.signal(signum, handler)
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        signal.signal(signum, previous)
+
+
+def _sigint_ignored() -> contextlib.AbstractContextManager[None]:
+    return _signal_handler(signal.SIGINT, signal.SIG_IGN)
+
+
+def _sigterm_as_interrupt() -> contextlib.AbstractContextManager[None]:
+    # SIGTERM (a batch system's stop) takes the same clean path as Ctrl-C
+    def handler(_signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    return _signal_handler(signal.SIGTERM, handler)
 
 
 def _row_of(future: Future, spec: RunSpec) -> dict[str, Any]:

@@ -15,6 +15,7 @@ import hashlib
 import json
 import math
 import os
+import shutil
 import socket
 import tempfile
 import time
@@ -37,6 +38,7 @@ OK, DIVERGED, FAILED = "ok", "diverged", "failed"
 
 _masters: OrderedDict[tuple, Master] = OrderedDict()
 _fmu_dirs: dict[str, Path] = {}
+_own_scratch: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -69,13 +71,33 @@ class FmuBundle:
 
 
 def _scratch() -> Path:
-    """The worker's scratch folder (a Dask worker's local directory, else a temporary folder)."""
+    """The worker's scratch folder: a Dask worker's local directory (Dask removes it), else a
+    temporary folder of this process (removed by :func:`release`)."""
+    global _own_scratch
     try:
         from distributed import get_worker
 
         return Path(get_worker().local_directory)
-    except (ImportError, ValueError):  # not inside a Dask worker
-        return Path(tempfile.gettempdir()) / f"drive-fmus-sweep-{os.getpid()}"
+    except ValueError:  # not inside a Dask worker
+        if _own_scratch is None:
+            _own_scratch = Path(tempfile.mkdtemp(prefix="drive-fmus-sweep-"))
+        return _own_scratch
+
+
+def loaded_masters() -> int:
+    """Masters this process keeps loaded."""
+    return len(_masters)
+
+
+def release() -> None:
+    """Unload this process's masters and forget its FMU folders (removing its own temporary one)."""
+    global _own_scratch
+    while _masters:
+        _masters.popitem()[1].close()
+    _fmu_dirs.clear()
+    if _own_scratch is not None:
+        shutil.rmtree(_own_scratch, ignore_errors=True)
+        _own_scratch = None
 
 
 def _master(spec: RunSpec, fmus: FmuBundle) -> Master:
