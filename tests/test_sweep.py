@@ -340,3 +340,16 @@ def test_ctrl_c_keeps_the_finished_rows_and_stops_the_cluster(fmus, tmp_path):
     assert "interrupted:" in out and "Traceback" not in out
     stored = store.done()
     assert 0 < len(stored) < 8 and f"interrupted: {len(stored)} of 8 runs stored" in out
+
+
+@pytest.mark.slow
+def test_sweep_on_an_existing_cluster_leaves_it_running(reference, tmp_path):
+    from distributed import Client, LocalCluster
+
+    two = STUDIES["backlash-friction"].with_options(grid={"plant.delta": (0.03,), "plant.alpha": (0.05,)})
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
+        report = run_sweep(two, tmp_path, stop_time=2.0, scheduler=cluster.scheduler_address, progress=False)
+        with Client(cluster) as client:
+            assert len(client.scheduler_info()["workers"]) == 1  # the sweep did not shut it down
+    expected = [r for r in reference.rows if r["plant.delta"] == 0.03 and r["plant.alpha"] == 0.05]
+    assert _table(report.rows) == _table(expected)  # and its rows are those of the local cluster's

@@ -62,8 +62,11 @@ def connect(workers: int | None = None, scheduler: str | None = None) -> Iterato
         with Client(scheduler) as client:
             yield client
         return
-    with _sigint_ignored():  # the worker processes inherit it: Ctrl-C in a terminal is the client's to handle
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+    # SIGINT ignored while the worker processes start, which inherit it: Ctrl-C in a terminal
+    # reaches the whole group, and is the client's to handle. The scheduler's web server on a
+    # free port, so that two sweeps on one machine do not clash.
+    with _sigint_ignored():
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                                silence_logs=logging.ERROR)
     try:
         with Client(cluster) as client:
