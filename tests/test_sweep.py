@@ -223,7 +223,7 @@ def test_summary_counts_the_band_per_controller_and_plots(tmp_path):
 CI_STUDY = STUDIES["backlash-friction"].with_options(grid={"plant.delta": (0.01, 0.03), "plant.alpha": (-0.05, 0.05)})
 CI_ARGS = ["sweep", "backlash-friction", "--grid", "plant.delta=0.01:0.03:2", "--grid", "plant.alpha=-0.05:0.05:2",
            "--stop-time", "2", "--workers", "2", "--no-progress"]
-VOLATILE = {"wall_time", "worker", "finished"}
+VOLATILE = {"wall_time", "cpu_time", "worker", "finished"}
 
 
 def _table(rows):

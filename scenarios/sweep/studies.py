@@ -149,10 +149,9 @@ class Study:
         grid, samples = dict(grid or {}), dict(samples or {})
         new_grid = {k: v for k, v in self.grid.items() if k not in samples} | grid
         new_samples = {k: v for k, v in self.samples.items() if k not in grid} | samples
-        n = self.n_samples if n_samples is None else n_samples
-        if not new_samples:
-            n = 0 if n_samples is None else n
-        return replace(self, grid=new_grid, samples=new_samples, n_samples=n,
+        if n_samples is None:  # the study's draws, none if the grid took over every sampled parameter
+            n_samples = self.n_samples if new_samples else 0
+        return replace(self, grid=new_grid, samples=new_samples, n_samples=n_samples,
                        seed=self.seed if seed is None else seed)
 
 

@@ -82,9 +82,8 @@ def text(study: Study, rows: list[dict[str, Any]]) -> str:
         kinds = Counter((r["status"], _reason_kind(r["reason"])) for r in stopped)
         for (status, kind), n in kinds.most_common():
             where = [r for r in stopped if r["status"] == status and _reason_kind(r["reason"]) == kind]
-            lines.append(f"{scenario}: {n} {status} ({kind}), e.g. at "
-                         + ", ".join(f"{k}={where[0][k]:g}" for k in study.varied() if where[0].get(k) is not None)
-                         + f": {where[0]['reason']}")
+            at = ", ".join(f"{k}={where[0][k]:g}" for k in study.varied() if where[0].get(k) is not None)
+            lines.append(f"{scenario}: {n} {status}, e.g. {'at ' + at + ': ' if at else ''}{where[0]['reason']}")
     return "\n".join(lines)
 
 

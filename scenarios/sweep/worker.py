@@ -138,7 +138,7 @@ def metric_columns(spec: RunSpec, result: RunResult | None) -> dict[str, float]:
 
 
 def row(spec: RunSpec, status: str, reason: str | None, result: RunResult | None, wall_time: float,
-        where: str | None = None) -> dict[str, Any]:
+        cpu_time: float = math.nan, where: str | None = None) -> dict[str, Any]:
     """The result row of a run.
 
     Parameters
@@ -152,12 +152,15 @@ def row(spec: RunSpec, status: str, reason: str | None, result: RunResult | None
         The recorded signals, for the metrics (None when the run produced none).
     wall_time : float
         Wall-clock time of the run in the worker [s].
+    cpu_time : float
+        CPU time of the worker process during the run [s] (below ``wall_time`` when the
+        machine is shared).
     where : str, optional
         ``host:pid`` of the worker (default: this process).
     """
     t_end = float(result.time[-1]) if result is not None and len(result.time) else math.nan
     return {**identity(spec), "status": status, "reason": reason, "t_end": t_end,
-            **metric_columns(spec, result), "wall_time": wall_time,
+            **metric_columns(spec, result), "wall_time": wall_time, "cpu_time": cpu_time,
             "worker": where or f"{socket.gethostname()}:{os.getpid()}", "finished": time.time()}
 
 
@@ -168,7 +171,7 @@ def run(spec: RunSpec, fmus: FmuBundle) -> dict[str, Any]:
     :meth:`Master.run`); one that an FMU refuses (bad parameters, a failed step) or that raises
     is ``failed``; the reason says what happened, with the FMU's log line.
     """
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     result = None
     try:
         master = _master(spec, fmus)
@@ -180,4 +183,4 @@ def run(spec: RunSpec, fmus: FmuBundle) -> dict[str, Any]:
             status, reason = (DIVERGED if result.stopped.startswith("diverged") else FAILED), result.stopped
     except Exception as exc:  # a sweep records every failure as data and goes on
         status, reason = FAILED, f"{type(exc).__name__}: {exc}"
-    return row(spec, status, reason, result, time.perf_counter() - started)
+    return row(spec, status, reason, result, time.perf_counter() - started, time.process_time() - cpu)
