@@ -148,6 +148,11 @@ def execute(specs: list[RunSpec], store: ResultStore, client: Client, progress: 
                mininterval=0.5, dynamic_ncols=True)
     collected: set[str] = set()
 
+    def tally() -> Counts:  # the sweep's counts: stored before this call, and since
+        return Counts(before.ok + counts.ok, before.diverged + counts.diverged, before.failed + counts.failed)
+
+    bar.set_postfix_str(str(tally()), refresh=False)
+
     def keep(batch: list[Future]) -> None:
         rows = [_row_of(f, futures[f.key][1]) for f in batch if f.key not in collected]
         if not rows:
@@ -158,9 +163,8 @@ def execute(specs: list[RunSpec], store: ResultStore, client: Client, progress: 
             counts.add(r["status"])
         if on_rows:
             on_rows(rows)
+        bar.set_postfix_str(str(tally()), refresh=False)
         bar.update(len(rows))
-        bar.set_postfix(ok=before.ok + counts.ok, diverged=before.diverged + counts.diverged,
-                        failed=before.failed + counts.failed, refresh=False)
 
     try:
         with _sigterm_as_interrupt():
