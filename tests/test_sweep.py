@@ -4,12 +4,14 @@ LocalCluster, a sweep killed with SIGKILL and resumed, and one stopped with Ctrl
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -286,13 +288,6 @@ def _wait(predicate, timeout, what):
         time.sleep(0.05)
 
 
-def _start(out: Path, extra=()) -> subprocess.Popen:
-    # its own session: the group (driver, scheduler, worker processes) is ours to signal; SIGINT as in a terminal
-    return subprocess.Popen([sys.executable, "-m", "scenarios", *CI_ARGS, "--out", str(out), *extra], cwd=ROOT,
-                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-
-
 def _group_gone(pgid: int) -> bool:
     try:
         os.killpg(pgid, 0)
@@ -301,20 +296,32 @@ def _group_gone(pgid: int) -> bool:
     return False
 
 
-@pytest.mark.slow
-def test_sigkill_in_the_middle_then_resume_gives_the_same_table(reference, tmp_path):
-    store = ResultStore(tmp_path)
-    proc = _start(tmp_path)
+@contextlib.contextmanager
+def _sweep_process(out: Path) -> Iterator[subprocess.Popen]:
+    """The CI sweep as a command, in its own session (the group of driver, scheduler and workers
+    is ours to signal, and SIGINT acts as in a terminal), handed over once its first row is stored."""
+    proc = subprocess.Popen([sys.executable, "-m", "scenarios", *CI_ARGS, "--out", str(out)], cwd=ROOT,
+                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    store = ResultStore(out)
     try:
         _wait(lambda: store.files() or proc.poll() is not None, 120, "the first stored row")
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(10)
+        yield proc
     finally:
-        if not _group_gone(proc.pid):  # the workers notice a dead driver; do not leave them to it
-            time.sleep(3)
+        if proc.poll() is None or not _group_gone(proc.pid):  # the workers notice a dead driver: give them time
+            with contextlib.suppress(AssertionError):
+                _wait(lambda: _group_gone(proc.pid), 5, "the sweep's processes to end")
             if not _group_gone(proc.pid):
                 os.killpg(proc.pid, signal.SIGKILL)
+
+
+@pytest.mark.slow
+def test_sigkill_in_the_middle_then_resume_gives_the_same_table(reference, tmp_path):
+    with _sweep_process(tmp_path) as proc:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
     assert proc.returncode == -signal.SIGKILL
+    store = ResultStore(tmp_path)
     done = store.done()
     assert 0 < len(done) < 8, "the kill did not land in the middle of the sweep"
     resumed = run_sweep(CI_STUDY, tmp_path, stop_time=2.0, workers=2, progress=False)
@@ -326,19 +333,13 @@ def test_sigkill_in_the_middle_then_resume_gives_the_same_table(reference, tmp_p
 
 @pytest.mark.slow
 def test_ctrl_c_keeps_the_finished_rows_and_stops_the_cluster(fmus, tmp_path):
-    store = ResultStore(tmp_path)
-    proc = _start(tmp_path)
-    try:
-        _wait(lambda: store.files() or proc.poll() is not None, 120, "the first stored row")
+    with _sweep_process(tmp_path) as proc:
         os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole foreground group
         out, _ = proc.communicate(timeout=30)
         _wait(lambda: _group_gone(proc.pid), 10, "the cluster's processes to end")
-    finally:
-        if proc.poll() is None or not _group_gone(proc.pid):
-            os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 130, out
     assert "interrupted:" in out and "Traceback" not in out
-    stored = store.done()
+    stored = ResultStore(tmp_path).done()
     assert 0 < len(stored) < 8 and f"interrupted: {len(stored)} of 8 runs stored" in out
 
 
