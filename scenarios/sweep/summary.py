@@ -113,7 +113,8 @@ def _rms_range(rows: list[dict[str, Any]], panels: list[tuple[str, str]]) -> tup
     positive = [v for v in values if v > 0]
     if not positive:
         return 1e-6, 1.0
-    return max(min(positive), 1e-9), max(max(positive), 10 * max(min(positive), 1e-9))
+    lo = max(min(positive), 1e-12)  # an exact zero error is drawn at the floor
+    return lo, max(max(positive), 10 * lo)
 
 
 def _title(rows: list[dict[str, Any]], scenario: str, phase: str) -> str:
@@ -168,10 +169,10 @@ def _scatter(study: Study, rows: list[dict[str, Any]], panels: list[tuple[str, s
     params = study.varied()[:4]
     scenarios = list(dict.fromkeys(sc for sc, _ in panels))
     fig, axes = plt.subplots(len(scenarios), len(params), figsize=(3.2 * len(params) + 0.5, 2.8 * len(scenarios)),
-                             squeeze=False, sharey=True, layout="constrained")
-    lo, hi = _rms_range(rows, panels)
+                             squeeze=False, sharey="row", layout="constrained")
     for row_axes, scenario in zip(axes, scenarios, strict=True):
         rs = [r for r in rows if r["scenario"] == scenario]
+        lo, hi = _rms_range(rs, [p for p in panels if p[0] == scenario])
         for ax, name in zip(row_axes, params, strict=True):
             for sc, phase in panels:
                 if sc != scenario:
