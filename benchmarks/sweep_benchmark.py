@@ -54,19 +54,21 @@ def in_process(runs: list[RunSpec]) -> tuple[float, float]:
 
 
 def cluster(n_workers: int, n_runs: int, stop_time: float, repeats: int) -> tuple[float, float, float]:
-    """Best wall time of a batch of ``n_runs`` on ``n_workers`` [s], and the median wall and CPU
-    time of a run inside the workers [s]."""
+    """Of the fastest of ``repeats`` batches of ``n_runs`` on ``n_workers``: its wall time [s], and
+    the mean wall and CPU time of its runs inside the workers [s]."""
     with tempfile.TemporaryDirectory(prefix="sweep-bench-") as tmp, connect(n_workers) as client:
         store = ResultStore(Path(tmp)).lock()
         # warm-up: several tasks per worker, so that every worker has its master loaded
         execute(specs(4 * n_workers, 0.01, offset=0.05), store, client, progress=False)
-        best, rows = float("inf"), []
+        batches = []
         for r in range(repeats):
-            batch = specs(n_runs, stop_time, offset=0.001 * (r + 1))
+            rows: list[dict] = []
             t0 = time.perf_counter()
-            execute(batch, store, client, progress=False, on_rows=rows.extend)
-            best = min(best, time.perf_counter() - t0)
-        return best, statistics.median(r["wall_time"] for r in rows), statistics.median(r["cpu_time"] for r in rows)
+            execute(specs(n_runs, stop_time, offset=0.001 * (r + 1)), store, client, progress=False,
+                    on_rows=rows.extend)
+            batches.append((time.perf_counter() - t0, rows))
+    wall, rows = min(batches, key=lambda b: b[0])
+    return wall, statistics.mean(r["wall_time"] for r in rows), statistics.mean(r["cpu_time"] for r in rows)
 
 
 def main() -> None:
