@@ -300,9 +300,11 @@ def _group_gone(pgid: int) -> bool:
 def _sweep_process(out: Path) -> Iterator[subprocess.Popen]:
     """The CI sweep as a command, in its own session (the group of driver, scheduler and workers
     is ours to signal, and SIGINT acts as in a terminal), handed over once its first row is stored."""
-    proc = subprocess.Popen([sys.executable, "-m", "scenarios", *CI_ARGS, "--out", str(out)], cwd=ROOT,
-                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # `python -m scenarios ARGS`, with Python's Ctrl-C handler also where CI ignores SIGINT (a background job)
+    code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "from scenarios.cli import main; sys.exit(main(sys.argv[1:]))")
+    proc = subprocess.Popen([sys.executable, "-c", code, *CI_ARGS, "--out", str(out)], cwd=ROOT,
+                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     store = ResultStore(out)
     try:
         _wait(lambda: store.files() or proc.poll() is not None, 120, "the first stored row")
