@@ -91,6 +91,9 @@ def main() -> None:
         rate[n] = args.runs / wall
         print(f"{n} worker{'s' if n > 1 else ' '}:  {rate[n]:.2f} runs/s  ({wall / args.runs:.3f} s per run; in the "
               f"worker {inner:.3f} s, CPU {cpu:.3f} s)")
+        if inner > 1.15 * cpu:  # a run's wall time well above its CPU time: it waited for a core
+            print(f"           the runs waited for a core (wall/CPU {inner / cpu:.2f} in the workers): "
+                  f"another process used this machine")
         if n == 1:
             overhead = wall / args.runs - inner
     speedup = rate[2] / rate[1]
