@@ -24,10 +24,13 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .catalog import SCENARIOS
 from .master import MasterError
+
+if TYPE_CHECKING:
+    from .sweep.studies import Distribution
 
 
 def parse_value(text: str) -> Any:
@@ -68,7 +71,7 @@ def grid_axis(text: str) -> tuple[str, tuple[float, ...]]:
     return _assigned(text, parse_axis, "start:stop:count")
 
 
-def sample(text: str) -> tuple[str, Any]:
+def sample(text: str) -> tuple[str, Distribution]:
     """``comp.param=normal:mu:sigma`` or ``=uniform:low:high`` as (name, Distribution), for argparse."""
     from .sweep.studies import Distribution
 
