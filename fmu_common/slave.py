@@ -579,6 +579,9 @@ class DriveSlave(Fmi2Slave):
         for node, var in zip(root.find("ModelVariables"), variables, strict=True):
             info = self._meta[var.name]
             child = node[0]
+            if isinstance(var, Real) and child.get("start") is not None:
+                # the shortest text that reads back as the same double (pythonfmu: %.16g, 0.07000000000000001)
+                child.set("start", repr(float(child.get("start"))))
             if info.unit is not None and info.unit != "1":
                 child.set("unit", info.unit)
             if info.enumeration is not None:
@@ -640,4 +643,4 @@ def _unknown(parent: Element, index: int, deps: Iterable[int]) -> None:
 
 
 def _number(value: float, var: Any) -> str:
-    return str(int(value)) if isinstance(var, Integer) else f"{value:.16g}"
+    return str(int(value)) if isinstance(var, Integer) else repr(float(value))

@@ -27,7 +27,7 @@ _GAINS = {
     "c2": ("1/s", "Step-2 gain c2"),
     "c3": ("1/s", "Step-3 gain c3"),
     "gamma": ("1", "Adaptation gain gamma of theta1_hat"),
-    "beta": ("1", "Adaptation gain beta of theta2_hat"),
+    "beta": ("1/s4", "Adaptation gain beta of theta2_hat"),
     "a": ("1/rad", "Smoothing a of the dead zone in the design model"),
     "b": ("s/rad", "Smoothing b of the friction in the design model"),
     "theta1_max": ("rad", "Projection bound of theta1_hat; a*theta1_max < 1"),

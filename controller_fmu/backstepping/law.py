@@ -10,7 +10,7 @@ Nonlinearity"::
 
 with x1 = ω2 [rad/s] (load speed), x2 = q1 - q2 [rad] (shaft twist),
 x3 = ω1 - ω2 [rad/s], u = u_a [V]; θ1 = δ [rad] (half backlash width) and
-θ2 = α/J2 [1/s²] (Coulomb friction over load inertia) are unknown.
+θ2 = α/J2 [rad/s²] (Coulomb friction over load inertia) are unknown.
 
 Two laws are provided:
 
@@ -134,7 +134,7 @@ class BacksteppingGains:
     gamma : float
         Adaptation gain for θ̂1 (backlash half-width) [-].
     beta : float
-        Adaptation gain for θ̂2 (friction/J2) [1/(rad s⁴)].
+        Adaptation gain for θ̂2 (friction/J2) [1/s⁴].
     a : float
         Slope of the backlash smoothing tanh(a x2) [1/rad].
     b : float
@@ -181,7 +181,7 @@ class ControlOutput(NamedTuple):
     dtheta1 : float
         Adaptation law dθ̂1/dt before projection [rad/s].
     dtheta2 : float
-        Adaptation law dθ̂2/dt before projection [1/s³].
+        Adaptation law dθ̂2/dt before projection [rad/s³].
     """
 
     u: float
@@ -281,7 +281,7 @@ def corrected_law(
         Estimate of θ1 = δ [rad]; must satisfy 1 - a θ̂1 > 0 (keep it in
         [0, theta1_max] with :func:`project_theta1`).
     theta2_hat : float
-        Estimate of θ2 = α/J2 [1/s²].
+        Estimate of θ2 = α/J2 [rad/s²].
     yd, dyd, d2yd, d3yd : float
         Reference load speed [rad/s] and its first three time derivatives
         [rad/s², rad/s³, rad/s⁴].
@@ -400,7 +400,7 @@ def design_model_rhs(x: tuple[float, float, float], theta_hat: tuple[float, floa
     x : tuple of float
         (x1 [rad/s], x2 [rad], x3 [rad/s]).
     theta_hat : tuple of float
-        (θ̂1 [rad], θ̂2 [1/s²]).
+        (θ̂1 [rad], θ̂2 [rad/s²]).
     u : float
         Command u_a [V] (already limited).
     coeffs : KnownCoefficients
@@ -475,7 +475,7 @@ def paper_law(
     x1, x2, x3 : float
         States [rad/s, rad, rad/s].
     theta1_hat, theta2_hat : float
-        Estimates of θ1 [rad] and θ2 [1/s²].
+        Estimates of θ1 [rad] and θ2 [rad/s²].
     yd : float
         Constant speed reference [rad/s].
     coeffs : KnownCoefficients
@@ -555,7 +555,7 @@ def lyapunov(
     z1, z2, z3 : float
         Backstepping errors [rad/s, rad, rad/s].
     xi1, xi2 : float
-        Parameter errors ξi = θi - θ̂i [rad, 1/s²]; needs the true θ, so this is
+        Parameter errors ξi = θi - θ̂i [rad, rad/s²]; needs the true θ, so this is
         for analysis and tests, not for the controller.
     coeffs : KnownCoefficients
     gains : BacksteppingGains
@@ -635,14 +635,14 @@ def project_theta2(theta2_hat: float, dtheta2: float) -> float:
     Parameters
     ----------
     theta2_hat : float
-        Current estimate of α/J2 [1/s²].
+        Current estimate of α/J2 [rad/s²].
     dtheta2 : float
-        Unprojected rate [1/s³].
+        Unprojected rate [rad/s³].
 
     Returns
     -------
     float
-        Projected rate [1/s³].
+        Projected rate [rad/s³].
     """
     return project_rate(theta2_hat, dtheta2, 0.0, math.inf)
 
@@ -682,7 +682,7 @@ def adaptation_rates(
     out : ControlOutput
         Output of :func:`corrected_law` (or :func:`paper_law`).
     theta1_hat, theta2_hat : float
-        Current estimates [rad, 1/s²].
+        Current estimates [rad, rad/s²].
     gains : BacksteppingGains
     u_max : float
         Command limit [V].
@@ -690,7 +690,7 @@ def adaptation_rates(
     Returns
     -------
     tuple of float
-        (dθ̂1/dt [rad/s], dθ̂2/dt [1/s³]).
+        (dθ̂1/dt [rad/s], dθ̂2/dt [rad/s³]).
     """
     if abs(out.u) > u_max:
         return 0.0, 0.0

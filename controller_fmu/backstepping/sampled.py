@@ -85,7 +85,7 @@ class SampledState(NamedTuple):
     Attributes
     ----------
     theta : tuple of float
-        Estimates (θ̂1 [rad], θ̂2 [1/s²]).
+        Estimates (θ̂1 [rad], θ̂2 [rad/s²]).
     outputs : tuple of float
         The presented commands u_a [V], newest first: ``outputs[0]`` is u_a now.
     applied : tuple of float
@@ -179,7 +179,7 @@ class BacksteppingLaw:
 
         ``out`` is the law at (x, θ̂, ref) when the caller has it already. With the default
         (slow) adaptation gains Euler differs from classical RK4 over the step by < 1e-6 rad in
-        θ̂1 and < 0.02 1/s² in θ̂2 over a 20 s tracking run (< 2e-4 V in u).
+        θ̂1 and < 0.02 rad/s² in θ̂2 over a 20 s tracking run (< 2e-4 V in u).
         """
         r1, r2 = self.rates(x, theta, out or self.evaluate(x, theta, ref))
         t1, t2 = theta[0] + h * r1, theta[1] + h * r2
