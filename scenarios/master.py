@@ -376,7 +376,7 @@ class Master:
             for _f, _vrs, _n, buf, idx, _s in batches:
                 for j, k in enumerate(idx):
                     cell[(comp.name, names[k])] = (buf, j)
-            return ("get", comp, [(f, vrs, n, buf, f"fmi2Get{s} {[names[k] for k in idx]}", [])
+            return ("get", comp, [(f, vrs, n, buf, f"fmi2Get{s} {[names[k] for k in idx]}", [], None)
                                   for f, vrs, n, buf, idx, s in batches])
 
         def setter(comp: Component, names: list[str]) -> tuple:
@@ -390,7 +390,10 @@ class Master:
                     if self.delays.get(dst, 0):
                         ring = rings[dst] = deque(maxlen=self.delays[dst] + 1)
                     copies.append((j, src_buf, src_i, ring))
-                parts.append((f, vrs, n, buf, f"fmi2Set{s} {[names[k] for k in idx]}", copies))
+                # A Boolean or Integer input (enable, active) rarely changes: it is set only when
+                # its value does, the last value sent kept in ``sent`` (None: never sent).
+                sent = [None] if s != "Real" and not any(c[3] for c in copies) else None
+                parts.append((f, vrs, n, buf, f"fmi2Set{s} {[names[k] for k in idx]}", copies, sent))
             return ("set", comp, parts)
 
         # Recorded signals ride on the plan's reads where their value there is final for t_k.
@@ -498,8 +501,19 @@ class Master:
         lines = []
         for _kind, comp, parts in ops:
             c, k = name(comp.c, "c"), name(comp, "comp")
-            for f, vrs, n, buf, what, copies in parts:
+            for f, vrs, n, buf, what, copies, sent in parts:
                 b = name(buf, "b")
+                call = (f"if {name(f, 'f')}({c}, {name(vrs, 'v')}, {n}, {b}) > W: "
+                        f"raise fail({k}, {what!r})")
+                if sent is not None:  # only when a value changed
+                    values = ", ".join(f"{name(src_buf, 'b')}[{src_i}]" for _j, src_buf, src_i, _r in copies)
+                    last = name(sent, "s")
+                    lines.append(f"    new = ({values},)")
+                    lines.append(f"    if new != {last}[0]:")
+                    lines += [f"        {b}[{j}] = new[{m}]" for m, (j, _sb, _si, _r) in enumerate(copies)]
+                    lines.append(f"        {call}")
+                    lines.append(f"        {last}[0] = new")
+                    continue
                 for j, src_buf, src_i, ring in copies:
                     src = name(src_buf, "b")
                     if ring is None:
@@ -507,8 +521,7 @@ class Master:
                     else:
                         r = name(ring, "r")
                         lines.append(f"    {r}.append({src}[{src_i}]); {b}[{j}] = {r}[0]")
-                lines.append(f"    if {name(f, 'f')}({c}, {name(vrs, 'v')}, {n}, {b}) > W: "
-                             f"raise fail({k}, {what!r})")
+                lines.append(f"    {call}")
         return self._function_of(env, lines or ["    pass"], "")
 
     def _compile_steps(self, totals: list[float] | None) -> Callable[[float, float], None]:

@@ -266,8 +266,7 @@ def corrected_law(
 
     The last term is <= 0 for κ in [0, 1] and θ2 >= 0 (tanh increases and x1 − v = κ z1),
     so V' <= −Σ ci zi²; κ = 0 gives V' = −Σ ci zi² exactly. The partial derivatives of α2
-    are evaluated analytically by forward-mode chain rule through the intermediate
-    quantities (``dalpha2``).
+    are evaluated analytically by the chain rule through the intermediate quantities.
 
     Parameters
     ----------
@@ -340,34 +339,45 @@ def corrected_law(
     alpha2 = n2 / d
     z3 = x3 - alpha2
 
-    def dalpha2(dx1: float, dx2: float, dt1: float, dt2: float, dy: float, ddy: float) -> float:
-        # Forward-mode chain rule: the partial of α2 = n2/D along one seed direction
-        # (x1, x2, θ̂1, θ̂2, yd, ẏd), through its ingredients.
-        dta = a * sa * dx2
-        dsa = -2.0 * ta * dta
-        dtb = b * sb * dx1
-        dz1 = dx1 - dy
-        dtp = b * sp * (dx1 - kappa * dz1)
-        dsp = -2.0 * tp * dtp
-        dal1x1 = k1 * b * (dt2 * sp + th2 * dsp) / a1
-        dal1yd = kappa * b * (dt2 * sp + th2 * dsp) / a1
-        dz2 = dx2 - (-c1 * dz1 + dt1 * ta + th1 * dta + (dt2 * tp + th2 * dtp) / a1 + ddy / a1)
-        dd = -a * (dt1 * sa + th1 * dsa)
-        df1 = a1 * (dx2 - dt1 * ta - th1 * dta) - dt2 * tb - th2 * dtb
-        dg = dz2 * al1_x1 + z2 * dal1x1
-        dtau21 = dta * (a1 * g - z1) + ta * (a1 * dg - dz1)
-        dtau22 = dtb * g + tb * dg - (dz1 * tp + z1 * dtp) / a1
-        dn2 = (-c2 * dz2 - dz1 + dal1x1 * f1 + al1_x1 * df1
-               + gam * (dta * tau21 + ta * dtau21) + bet * (dtp * tau22 + tp * dtau22) / a1
-               + dal1yd * dyd + al1_yd * ddy)
-        return (dn2 - alpha2 * dd) / d
-
-    al2_x1 = dalpha2(1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    al2_x2 = dalpha2(0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
-    al2_t1 = dalpha2(0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
-    al2_t2 = dalpha2(0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
-    al2_yd = dalpha2(0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
-    al2_dyd = dalpha2(0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    # Partials of α2 = n2/D by the chain rule through its ingredients, one per variable (a
+    # forward-mode pass with the zero terms of that seed left out). A change dg of
+    # g = z2 ∂α1/∂x1 enters n2 through Γ dτ2 as K·dg:
+    K = gam * a1 * ta * ta + bet * tp * tb / a1
+    # ∂/∂x1
+    dtb = b * sb
+    dtp = k1 * b * sp
+    dsp = -2.0 * tp * dtp
+    dal1x1 = k1 * b * th2 * dsp / a1
+    dz2 = c1 - th2 * dtp / a1
+    dg = dz2 * al1_x1 + z2 * dal1x1
+    al2_x1 = (-c2 * dz2 - 1.0 + dal1x1 * f1 - al1_x1 * th2 * dtb + dg * K - gam * ta * ta
+              + bet * (dtp * tau22 + tp * (dtb * g - (tp + z1 * dtp) / a1)) / a1
+              + kappa * b * th2 * dsp / a1 * dyd) / d
+    # ∂/∂x2
+    dta = a * sa
+    dz2 = 1.0 - th1 * dta
+    dg = dz2 * al1_x1
+    al2_x2 = (-c2 * dz2 + al1_x1 * a1 * dz2 + gam * dta * (tau21 + ta * (a1 * g - z1)) + dg * K
+              - alpha2 * 2.0 * a * th1 * ta * dta) / d
+    # ∂/∂θ̂1
+    dg = -ta * al1_x1
+    al2_t1 = (c2 * ta - al1_x1 * a1 * ta + dg * K + alpha2 * a * sa) / d
+    # ∂/∂θ̂2
+    dal1x1 = k1 * b * sp / a1
+    dz2 = -tp / a1
+    dg = dz2 * al1_x1 + z2 * dal1x1
+    al2_t2 = (-c2 * dz2 + dal1x1 * f1 - al1_x1 * tb + dg * K + kappa * b * sp / a1 * dyd) / d
+    # ∂/∂yd
+    dtp = kappa * b * sp
+    dsp = -2.0 * tp * dtp
+    dal1x1 = k1 * b * th2 * dsp / a1
+    dz2 = -(c1 + th2 * dtp / a1)
+    dg = dz2 * al1_x1 + z2 * dal1x1
+    al2_yd = (-c2 * dz2 + 1.0 + dal1x1 * f1 + dg * K + gam * ta * ta
+              + bet * (dtp * tau22 + tp * (tp - z1 * dtp) / a1) / a1 + kappa * b * th2 * dsp / a1 * dyd) / d
+    # ∂/∂ẏd
+    dz2 = -1.0 / a1
+    al2_dyd = (-c2 * dz2 + dz2 * al1_x1 * K + al1_yd) / d
     al2_d2yd = 1.0 / (a1 * d)
 
     # Step 3: θ re-enters through ∂α2/∂x1·x1', hence the α2_x1 terms in w3.
