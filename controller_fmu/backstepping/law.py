@@ -432,19 +432,35 @@ def predict_state(x: tuple[float, float, float], theta_hat: tuple[float, float],
                   h: float, coeffs: KnownCoefficients, gains: BacksteppingGains) -> tuple[float, float, float]:
     """State of the design model (10) after ``len(commands)`` steps of ``h`` [s], θ̂ held.
 
-    One classical RK4 step per command [V], each held over its step, oldest first.
-    Returns (x1 [rad/s], x2 [rad], x3 [rad/s]).
+    One classical RK4 step of :func:`design_model_rhs` per command [V], each held over its
+    step, oldest first (written out: it runs at every doStep). Returns (x1 [rad/s], x2 [rad],
+    x3 [rad/s]).
     """
+    a1, a2, a3, a4 = coeffs.a1, coeffs.a2, coeffs.a3, coeffs.a4
+    a, b = gains.a, gains.b
+    t1, t2 = theta_hat
+    th = math.tanh
     x1, x2, x3 = x
-    f = design_model_rhs
+    half = 0.5 * h
     for u in commands:
-        k1 = f((x1, x2, x3), theta_hat, u, coeffs, gains)
-        k2 = f((x1 + 0.5 * h * k1[0], x2 + 0.5 * h * k1[1], x3 + 0.5 * h * k1[2]), theta_hat, u, coeffs, gains)
-        k3 = f((x1 + 0.5 * h * k2[0], x2 + 0.5 * h * k2[1], x3 + 0.5 * h * k2[2]), theta_hat, u, coeffs, gains)
-        k4 = f((x1 + h * k3[0], x2 + h * k3[1], x3 + h * k3[2]), theta_hat, u, coeffs, gains)
-        x1 += h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-        x2 += h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-        x3 += h / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        s = x2 - t1 * th(a * x2)
+        f = t2 * th(b * x1)
+        k11, k12, k13 = a1 * s - f, x3, a2 * s + f + a4 * u - a3 * (x1 + x3)
+        y1, y2, y3 = x1 + half * k11, x2 + half * k12, x3 + half * k13
+        s = y2 - t1 * th(a * y2)
+        f = t2 * th(b * y1)
+        k21, k22, k23 = a1 * s - f, y3, a2 * s + f + a4 * u - a3 * (y1 + y3)
+        y1, y2, y3 = x1 + half * k21, x2 + half * k22, x3 + half * k23
+        s = y2 - t1 * th(a * y2)
+        f = t2 * th(b * y1)
+        k31, k32, k33 = a1 * s - f, y3, a2 * s + f + a4 * u - a3 * (y1 + y3)
+        y1, y2, y3 = x1 + h * k31, x2 + h * k32, x3 + h * k33
+        s = y2 - t1 * th(a * y2)
+        f = t2 * th(b * y1)
+        k41, k42, k43 = a1 * s - f, y3, a2 * s + f + a4 * u - a3 * (y1 + y3)
+        x1 += h / 6.0 * (k11 + 2.0 * k21 + 2.0 * k31 + k41)
+        x2 += h / 6.0 * (k12 + 2.0 * k22 + 2.0 * k32 + k42)
+        x3 += h / 6.0 * (k13 + 2.0 * k23 + 2.0 * k33 + k43)
     return x1, x2, x3
 
 
