@@ -118,11 +118,12 @@ def test_host_environment_preloads_libpython():
 
 # ------------------------------------------------------------------------------------------ OMSimulator
 @needs_omsimulator
-def test_omsimulator_runs_the_exported_ssp_as_the_master_gauss_seidel(fmus):
+@pytest.mark.parametrize("name", ["paper", "tracking"])
+def test_omsimulator_runs_the_exported_ssp_as_the_master_gauss_seidel(fmus, name):
     """OMSimulator's command line loads the SSP as exported (its annotation, the FMUs' InitialUnknowns)."""
     from scenarios.interop.omsimulator import run_omsimulator
 
-    scenario = SCENARIOS["paper"].shortened(T)
+    scenario = SCENARIOS[name].shortened(T)
     oms = run_omsimulator(scenario, COMPARED)
     gs = run_master(scenario)
     np.testing.assert_allclose(oms.time, gs.time, rtol=0, atol=1e-12)

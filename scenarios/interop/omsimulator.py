@@ -19,8 +19,10 @@ Its command line takes the stop time from ``--stopTime`` (default 1 s; the SSD's
 DefaultExperiment is ignored) and exits with 0 even when initialization fails, so
 :func:`run_omsimulator` reads the log for ``error:``. Its fixed-step master transfers the
 connections in the dependency order of the declared outputs: Gauss-Seidel, as the project's
-master. The result CSV has two rows per step (before and after the step's transfers); the
-last row of each time is the step's result.
+master. The result CSV has two rows per time (before and after the transfers of the
+connections), and at the stop time more, after it stepped the FMUs once more (a controller's
+next command shows there): the second row of each time is the one that corresponds to the
+master's record.
 """
 
 from __future__ import annotations
@@ -71,9 +73,11 @@ def run_omsimulator(scenario: Scenario, record: list[str] | tuple[str, ...], par
             tail = "\n".join((errors or log.strip().splitlines())[-10:])
             raise OMSimulatorError(f"OMSimulator exited with {proc.returncode}:\n{tail}")
         time, data = read_csv(result)
-    last = np.r_[time[1:] != time[:-1], True]
+    starts = np.nonzero(np.r_[True, time[1:] != time[:-1]])[0]
+    ends = np.r_[starts[1:], len(time)]
+    rows = np.where(ends - starts > 1, starts + 1, starts)  # the second row of each time (or its only one)
     prefix = f"{scenario.name}.{scenario.name}."
     missing = [r for r in record if prefix + r not in data]
     if missing:
         raise OMSimulatorError(f"OMSimulator's result has no {', '.join(missing)}")
-    return RunResult(time[last], {r: data[prefix + r][last] for r in record}, None, {"engine": "OMSimulator"})
+    return RunResult(time[rows], {r: data[prefix + r][rows] for r in record}, None, {"engine": "OMSimulator"})
