@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from scenarios.catalog import SCENARIOS
+from scenarios.interop.hosts import fmusim
 from scenarios.interop.omsimulator import omsimulator
 from scenarios.results import read_csv
 from tests.closed_loop import COMPARED, max_scaled_difference, run_master
@@ -196,6 +197,34 @@ def test_closed_loop_container_is_the_master_jacobi(closed_loops, tmp_path, case
     np.testing.assert_array_equal(time, jacobi.time)
     assert max_scaled_difference(data, jacobi.data, COMPARED) <= 1e-9  # measured: 0 (bit for bit)
     assert max_scaled_difference(data, run_master(scenario, "gauss-seidel").data, COMPARED) > 1e-4
+
+
+@needs_toolbox
+@pytest.mark.skipif(fmusim() is None, reason="fmusim not found (set FMUSIM or PATH; it builds from "
+                    "modelica/Reference-FMUs v0.0.39: scenarios/interop/hosts.py)")
+def test_closed_loop_container_in_fmusim_is_the_same_as_in_fmpy(closed_loops, tmp_path):
+    """A C host (its calls come from a thread without a Python thread state): the same result.
+
+    fmusim sets start values before fmi2SetupExperiment, which the toolbox's container then
+    overrides with its own: the container is built with the shortened scenario's instead.
+    """
+    from scenarios.build.container import build_closed_loop
+    from scenarios.interop.hosts import host_environment
+
+    scenario = SCENARIOS["paper"].shortened(T)
+    loop = build_closed_loop(tmp_path / "ClosedLoop.fmu", parameters=scenario.variant_parameters())
+    out = tmp_path / "fmusim.csv"
+    proc = subprocess.run([fmusim(), "--interface-type", "cs", "--stop-time", str(T), "--output-interval", "1e-3",
+                           "--output-file", str(out), str(loop)],
+                          env=host_environment(), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and out.exists(), proc.stdout[-2000:] + proc.stderr[-2000:]
+    time, data = read_csv(out)
+    names = {"omega1": "plant.omega1", "omega2": "plant.omega2", "q2": "plant.q2", "u_a": "switch.u",
+             "theta1_hat": "abc.theta1_hat", "theta2_hat": "abc.theta2_hat"}
+    jacobi = run_master(scenario, "jacobi", time_grid="kh", output_interval=1e-3)
+    np.testing.assert_allclose(time, jacobi.time, atol=1e-12)
+    assert max_scaled_difference({names[k]: v for k, v in data.items() if k in names}, jacobi.data,
+                                 COMPARED) <= 1e-12  # fmusim writes 16 digits
 
 
 @needs_toolbox

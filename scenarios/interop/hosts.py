@@ -8,6 +8,7 @@ interpreter. A Python host (FMPy, libcosimpy in a Python process) needs neither.
 from __future__ import annotations
 
 import os
+import shutil
 import sysconfig
 
 from ..paths import ROOT
@@ -29,3 +30,13 @@ def host_environment(base: dict[str, str] | None = None) -> dict[str, str]:
     old = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
     env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths + old))
     return env
+
+
+def fmusim() -> str | None:
+    """Path of fmusim, the Reference-FMUs' C simulator (``$FMUSIM``, else ``PATH``), or ``None``.
+
+    It builds from modelica/Reference-FMUs (tag v0.0.39): its build scripts fetch zlib,
+    libxml2 and CVODE, then ``cmake -D FMI_VERSION=2 -D FMI_ARCHITECTURE=x86_64 -D WITH_FMUSIM=ON``
+    and ``cmake --build . --target install``.
+    """
+    return os.environ.get("FMUSIM") or shutil.which("fmusim")
