@@ -71,7 +71,7 @@ def phase_metrics(t: np.ndarray, data: dict[str, np.ndarray], phase: Phase,
 
 
 HEADER = ("variant", "phase", "IAE [rad]", "RMS err [rad/s]", "p-p w2 [rad/s]", "max|u| [V]",
-          "theta1_hat [rad]", "theta2_hat [1/s2]", "t_1% [s]", "RMS from 1 s [rad/s]", "saturated [%]")
+          "theta1_hat [rad]", "theta2_hat [rad/s2]", "t_1% [s]", "RMS from 1 s [rad/s]", "saturated [%]")
 
 
 def format_table(rows: list[tuple[str, PhaseMetrics]]) -> str:
