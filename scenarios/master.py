@@ -35,6 +35,7 @@ algebraic loop and is refused. Errors carry the FMU's own log lines.
 from __future__ import annotations
 
 import ctypes
+import gc
 import hashlib
 import math
 import shutil
@@ -85,6 +86,7 @@ class Component:
     feedthrough: dict[str, set[str]]  # output -> inputs it reads directly
     log: deque  # the FMU's last log lines (status, text)
     c: Any = None  # the fmi2Component while instantiated
+    raw: Any = None  # the FMU's library as a ctypes.PyDLL, for the per-step calls (Master._raw)
 
 
 def extracted(path: Path, into: Path = EXTRACT_DIR) -> str:
@@ -263,6 +265,20 @@ class Master:
     def _function(self, comp: Component, name: str, argtypes: list) -> Callable[..., int]:
         f = getattr(comp.fmu.dll, name)
         f.argtypes, f.restype = argtypes, ctypes.c_int
+        return f
+
+    def _raw(self, comp: Component, name: str) -> Callable[..., int]:
+        """``name`` of the FMU's library for the per-step calls: no argument conversion, GIL held.
+
+        Without ``argtypes`` ctypes converts nothing (about 0.4 µs per call less), so the callers
+        pass ctypes objects of the exact C types (``c_void_p``, arrays, ``c_size_t``). Through a
+        ``PyDLL`` the GIL is not released around the call: the FMUs are Python FMUs, which take
+        it again at once (pythonfmu's PyGILState_Ensure), and the master runs in one thread.
+        """
+        if comp.raw is None:
+            comp.raw = ctypes.PyDLL(comp.fmu.dll._name, handle=comp.fmu.dll._handle)
+        f = getattr(comp.raw, name)
+        f.restype = ctypes.c_int
         return f
 
     def _batch(self, comp: Component, names: list[str], setter: bool) -> list[tuple]:
@@ -462,6 +478,11 @@ class Master:
         stopped = None
         row = 0
         check_every = 256  # rows checked for divergence at once
+        # No cyclic garbage collection during the steps: they make no reference cycles (what the
+        # instantiation leaves is collected after), and the collector's passes over the heap of
+        # Python, numpy and fmpy cost about 7 % of a step. Restored at the end of the loop.
+        collecting = gc.isenabled()
+        gc.disable()
         try:
             for k in range(n_steps + 1):
                 t = (k * step_ns) / 1e9 if ns_grid else k * step
@@ -480,6 +501,9 @@ class Master:
                 do_steps(t, ((k + 1) * step_ns) / 1e9 - t if ns_grid else step)
         except MasterError as exc:  # an FMU refused: the run ends here, with what it recorded
             stopped = str(exc)
+        finally:
+            if collecting:
+                gc.enable()
         diverged, row = self._diverged(times, rows, row, row % check_every or check_every, record, limit)
         extra = {"doStep_s": dict(zip(comps, step_times, strict=True))} if time_steps else {}
         return RunResult(times[:row].copy(), {r: rows[:row, i].copy() for i, r in enumerate(record)},
@@ -498,12 +522,19 @@ class Master:
                 env[names[id(obj)]] = obj
             return names[id(obj)]
 
+        # The calls go through Master._raw: every argument a ctypes object of its C type.
+        handles = {comp.name: ctypes.c_void_p(comp.c) for _kind, comp, _parts in ops}
+        raw: dict[tuple[str, str], Callable[..., int]] = {}
         lines = []
         for _kind, comp, parts in ops:
-            c, k = name(comp.c, "c"), name(comp, "comp")
+            c, k = name(handles[comp.name], "c"), name(comp, "comp")
             for f, vrs, n, buf, what, copies, sent in parts:
                 b = name(buf, "b")
-                call = (f"if {name(f, 'f')}({c}, {name(vrs, 'v')}, {n}, {b}) > W: "
+                key = (comp.name, f.__name__)
+                if key not in raw:
+                    raw[key] = self._raw(comp, f.__name__)
+                count = name(ctypes.c_size_t(n), "n")
+                call = (f"if {name(raw[key], 'f')}({c}, {name(vrs, 'v')}, {count}, {b}) > W: "
                         f"raise fail({k}, {what!r})")
                 if sent is not None:  # only when a value changed
                     values = ", ".join(f"{name(src_buf, 'b')}[{src_i}]" for _j, src_buf, src_i, _r in copies)
@@ -528,8 +559,8 @@ class Master:
         env: dict[str, Any] = {"fail": self._failure, "W": _WARNING, "clock": time.perf_counter, "acc": totals}
         lines = []
         for i, comp in enumerate(self.components.values()):
-            env[f"d{i}"] = self._function(comp, "fmi2DoStep",
-                                          [fmi2Component, ctypes.c_double, ctypes.c_double, ctypes.c_int])
+            env[f"d{i}"] = f = self._raw(comp, "fmi2DoStep")
+            f.argtypes = [fmi2Component, ctypes.c_double, ctypes.c_double, ctypes.c_int]  # floats need them
             env[f"c{i}"], env[f"comp{i}"] = comp.c, comp
             call = f"d{i}(c{i}, t, h, 1)"
             if totals is not None:  # timed: how long each component's steps take
