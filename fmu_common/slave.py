@@ -366,6 +366,7 @@ class DriveSlave(Fmi2Slave):
             self.error(f"fmi2SetupExperiment: start time {start_time!r} is not finite")
             return
         self.time = float(start_time)
+        self._now.clear()  # outputs read before it were of another time
 
     def enter_initialization_mode(self) -> None:
         if self._allowed("fmi2EnterInitializationMode", INSTANTIATED):
@@ -396,30 +397,40 @@ class DriveSlave(Fmi2Slave):
             self.fmi_mode = TERMINATED
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if self.fmi_mode != STEPPING:
-            reason = f" ({self.failed_reason})" if self.failed_reason else ""
-            self.error(f"doStep refused: the instance is in {self.fmi_mode}, not stepping{reason}")
-            return False
-        if not (math.isfinite(step_size) and step_size > 0.0):
-            self.error(f"doStep refused: communication step size h = {step_size!r} must be finite and > 0")
-            return False
-        if not math.isfinite(current_time) or abs(current_time - self.time) > _TIME_TOLERANCE * max(
-                1.0, abs(current_time)):
-            self.error(f"doStep refused: currentCommunicationPoint = {current_time!r} s does not continue the "
-                       f"last step, which ended at {self.time!r} s")
-            return False
-        try:
-            self.step(current_time, step_size)
-        except Exception as exc:  # noqa: BLE001
-            self.error(f"doStep failed at t = {current_time:.9g} s, h = {step_size:.9g} s: {exc}; state unchanged")
-            return False
-        self.time = current_time + step_size
-        self._now.clear()
-        return True
+        try:  # the native boundary's guard, inline (see _escaped): no wrapper frame per step
+            if self.fmi_mode != STEPPING:
+                reason = f" ({self.failed_reason})" if self.failed_reason else ""
+                self.error(f"doStep refused: the instance is in {self.fmi_mode}, not stepping{reason}")
+                return False
+            if not (math.isfinite(step_size) and step_size > 0.0):
+                self.error(f"doStep refused: communication step size h = {step_size!r} must be finite and > 0")
+                return False
+            if not math.isfinite(current_time) or abs(current_time - self.time) > _TIME_TOLERANCE * max(
+                    1.0, abs(current_time)):
+                self.error(f"doStep refused: currentCommunicationPoint = {current_time!r} s does not continue the "
+                           f"last step, which ended at {self.time!r} s")
+                return False
+            try:
+                self.step(current_time, step_size)
+            except Exception as exc:  # noqa: BLE001
+                self.error(f"doStep failed at t = {current_time:.9g} s, h = {step_size:.9g} s: {exc}; "
+                           "state unchanged")
+                return False
+            self.time = current_time + step_size
+            self._now.clear()
+            return True
+        except BaseException as exc:  # noqa: BLE001
+            return self._escaped("do_step", exc, False)
+
+    do_step._never_raises = True  # type: ignore[attr-defined]
 
     # ------------------------------------------------------------------ FMI calls: values
     def _tables(self) -> dict[str, dict[int, Callable[[], Any]]]:
-        """Getters and setters by type and value reference (built once, after the declarations)."""
+        """Getters and setters by type and value reference (built once, after the declarations).
+
+        Also, per FMI mode, the Real value references that need no check but finiteness (no
+        range, not a parameter, settable in that mode): :meth:`set_real` sets those at once.
+        """
         getters: dict[str, dict[int, Callable[[], Any]]] = {k: {} for k in _KINDS}
         setters: dict[str, dict[int, _Setter]] = {k: {} for k in _KINDS}
         for vr, var in self.vars.items():
@@ -434,21 +445,39 @@ class DriveSlave(Fmi2Slave):
                 modes, refusal = _BEFORE_STEPPING | {STEPPING}, "cannot be set after fmi2Terminate"
             setters[kind][vr] = _Setter(var.name, modes, _checker(kind, info.rule),
                                         var.causality == Fmi2Causality.parameter, refusal)
+        self._fmi_finite_only = {
+            mode: {vr: e.name for vr, e in setters["Real"].items()
+                   if mode in e.modes and e.check is _finite and not e.parameter}
+            for mode in (INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED)}
         self._fmi_setters = setters
         self._fmi_getters = getters
+        self._fmi_real_getters = getters["Real"]
         return getters
+
+    def _escaped(self, call: str, exc: BaseException, answer: Any) -> Any:
+        # What _never_raising does, for the entry points that guard themselves (no extra frame
+        # per call): log what escaped and give the harmless answer.
+        try:
+            self.error(f"{call} failed: {type(exc).__name__}: {exc}")
+        except BaseException:  # noqa: BLE001, S110
+            pass
+        return answer
 
     def _get(self, vrs: list[int], kind: str, zero: Any) -> list[Any]:
         getters = (self._fmi_getters or self._tables())[kind]
         try:
             return [getters[vr]() for vr in vrs]
         except Exception as exc:  # noqa: BLE001
-            bad = [vr for vr in vrs if vr not in getters]
-            if bad:
-                self.error(f"get{kind}: {self._not_a(bad[0], kind)}")
-            else:
-                self.error(f"get{kind} failed: {type(exc).__name__}: {exc}")
-            return [zero] * len(vrs)
+            return self._get_failed(vrs, kind, zero, getters, exc)
+
+    def _get_failed(self, vrs: list[int], kind: str, zero: Any, getters: dict[int, Callable[[], Any]],
+                    exc: Exception) -> list[Any]:
+        bad = [vr for vr in vrs if vr not in getters]
+        if bad:
+            self.error(f"get{kind}: {self._not_a(bad[0], kind)}")
+        else:
+            self.error(f"get{kind} failed: {type(exc).__name__}: {exc}")
+        return [zero] * len(vrs)
 
     def _not_a(self, vr: int, kind: str) -> str:
         var = self.vars.get(vr)
@@ -457,19 +486,39 @@ class DriveSlave(Fmi2Slave):
         return f"value reference {vr} is {var.name}, a {type(var).__name__} variable, not a {kind}"
 
     def get_real(self, vrs: list[int]) -> list[float]:
-        values = self._get(vrs, "Real", 0.0)
-        total = sum(values)
-        if total - total != 0.0 and not all(map(math.isfinite, values)):  # an overflow is an error
-            bad = [(vr, v) for vr, v in zip(vrs, values, strict=True) if not math.isfinite(v)]
-            self.error("getReal: " + ", ".join(f"{self.vars[vr].name} = {v!r}" for vr, v in bad)
-                       + " is not finite (the model overflowed with these parameters or inputs)")
-        return values
+        # The hot path of every host: _get inlined, and its own guard (see _escaped).
+        try:
+            getters = self._fmi_real_getters if self._fmi_getters is not None else self._tables()["Real"]
+            try:
+                values = [getters[vr]() for vr in vrs]
+            except Exception as exc:  # noqa: BLE001
+                return self._get_failed(vrs, "Real", 0.0, getters, exc)
+            total = sum(values)
+            if total - total != 0.0 and not all(map(math.isfinite, values)):  # an overflow is an error
+                bad = [(vr, v) for vr, v in zip(vrs, values, strict=True) if not math.isfinite(v)]
+                self.error("getReal: " + ", ".join(f"{self.vars[vr].name} = {v!r}" for vr, v in bad)
+                           + " is not finite (the model overflowed with these parameters or inputs)")
+            return values
+        except BaseException as exc:  # noqa: BLE001
+            return self._escaped("get_real", exc, [0.0] * len(vrs))
+
+    get_real._never_raises = True  # type: ignore[attr-defined]
 
     def get_integer(self, vrs: list[int]) -> list[int]:
-        return self._get(vrs, "Integer", 0)
+        try:
+            return self._get(vrs, "Integer", 0)
+        except BaseException as exc:  # noqa: BLE001
+            return self._escaped("get_integer", exc, [0] * len(vrs))
+
+    get_integer._never_raises = True  # type: ignore[attr-defined]
 
     def get_boolean(self, vrs: list[int]) -> list[bool]:
-        return self._get(vrs, "Boolean", False)
+        try:
+            return self._get(vrs, "Boolean", False)
+        except BaseException as exc:  # noqa: BLE001
+            return self._escaped("get_boolean", exc, [False] * len(vrs))
+
+    get_boolean._never_raises = True  # type: ignore[attr-defined]
 
     def get_string(self, vrs: list[int]) -> list[str]:
         return self._get(vrs, "String", "")
@@ -523,13 +572,42 @@ class DriveSlave(Fmi2Slave):
         return rules.problems(self, limits, self.constraints)
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:
-        self._set(vrs, values, "Real")
+        # The hot path: inputs (and unbounded variables) that may be set in this mode and only
+        # need to be finite are set at once when all are; anything else takes _set, value by
+        # value, with every check and its log line. Its own guard (see _escaped).
+        try:
+            if self._fmi_getters is None:
+                self._tables()
+            plain = self._fmi_finite_only[self.fmi_mode]
+            if len(vrs) == len(values):
+                names = [plain.get(vr) for vr in vrs]
+                total = sum(values)
+                # a non-finite value makes the sum non-finite (a finite sum can overflow: _set then)
+                if total - total == 0.0 and None not in names:
+                    self.__dict__.update(zip(names, values, strict=True))
+                    self._now.clear()
+                    return
+            self._set(vrs, values, "Real")
+        except BaseException as exc:  # noqa: BLE001
+            self._escaped("set_real", exc, None)
+
+    set_real._never_raises = True  # type: ignore[attr-defined]
 
     def set_integer(self, vrs: list[int], values: list[int]) -> None:
-        self._set(vrs, values, "Integer")
+        try:
+            self._set(vrs, values, "Integer")
+        except BaseException as exc:  # noqa: BLE001
+            self._escaped("set_integer", exc, None)
+
+    set_integer._never_raises = True  # type: ignore[attr-defined]
 
     def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
-        self._set(vrs, values, "Boolean")
+        try:
+            self._set(vrs, values, "Boolean")
+        except BaseException as exc:  # noqa: BLE001
+            self._escaped("set_boolean", exc, None)
+
+    set_boolean._never_raises = True  # type: ignore[attr-defined]
 
     def set_string(self, vrs: list[int], values: list[str]) -> None:
         if len(vrs) == 1 and vrs[0] == STATUS_WORD_VR:  # the status shim's word (native boundary)
