@@ -41,13 +41,20 @@ class ReferenceGenerator(DriveSlave):
                             limits=reference.LIMITS)
         for name, unit, text, index in _OUTPUTS:
             self.add(name, causality="output", unit=unit, description=f"{text} [{unit}]", depends_on=(),
-                     getter=lambda i=index: reference.reference_signals(self.time, self.params())[i])
+                     getter=lambda i=index: self._signals()[i])
         self.add("M_load", causality="output", unit="N.m", description="Load torque M_load [N.m]", depends_on=(),
                  getter=lambda: reference.load_torque(self.time, self.params()))
 
     def params(self) -> reference.ReferenceParameters:
         """The parameters as currently set."""
         return self.parameters_as(reference.ReferenceParameters)
+
+    def _signals(self) -> tuple[float, float, float, float]:
+        # Once per instant for the four outputs (self.now, inlined: read at every step).
+        signals = self._now.get("signals")
+        if signals is None:
+            signals = self._now["signals"] = reference.reference_signals(self.time, self.params())
+        return signals
 
     def step(self, t: float, h: float) -> None:
         """Stateless: the communication time is the only thing that advances."""

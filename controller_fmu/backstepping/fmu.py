@@ -112,12 +112,13 @@ class BacksteppingController(DriveSlave):
 
     def law(self) -> BacksteppingLaw:
         """The controller as currently parameterized."""
-        def make() -> BacksteppingLaw:
+        law = self.__dict__.get("_cache_law")  # read several times per step: no closure on the way
+        if law is None:
             coeffs = bs.KnownCoefficients.from_plant(**{k: getattr(self, k) for k in _PLANT})
             gains = self.parameters_as(bs.BacksteppingGains, "_cache_gains")
-            return BacksteppingLaw(coeffs, gains, self.variant, self.paper_reading, self.u_max, self.loop_delay,
-                                   self.adapt_min_speed)
-        return self.cached("_cache_law", make)
+            law = self.__dict__["_cache_law"] = BacksteppingLaw(
+                coeffs, gains, self.variant, self.paper_reading, self.u_max, self.loop_delay, self.adapt_min_speed)
+        return law
 
     def _x(self) -> tuple[float, float, float]:
         return self.omega2, self.x2, self.x3
@@ -126,8 +127,11 @@ class BacksteppingController(DriveSlave):
         return Reference(self.y_d, self.dy_d, self.d2y_d, self.d3y_d)
 
     def _evaluate(self) -> bs.ControlOutput:
-        # One evaluation serves all outputs read for the same inputs and estimates.
-        return self.now("eval", lambda: self.law().evaluate(self._x(), self.state.theta, self._ref()))
+        # One evaluation serves all outputs read for the same inputs and estimates (self.now, inlined).
+        out = self._now.get("eval")
+        if out is None:
+            out = self._now["eval"] = self.law().evaluate(self._x(), self.state.theta, self._ref())
+        return out
 
     def _lyapunov(self) -> float:
         law = self.law()

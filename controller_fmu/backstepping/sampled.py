@@ -243,9 +243,10 @@ class BacksteppingLaw:
         applied = (float(u_applied),) + st.applied[:-1]
         lag, known = st.lag, st.lag_known
         if enable:
-            hits = [i for i in range(MAX_LAG + 1) if st.outputs[i] == u_applied]
-            if len(hits) == 1:
-                lag, known = hits[0], True
+            recent = st.outputs[:MAX_LAG + 1]
+            # tuple.count and index match by identity or ==: the same as == for all but NaN
+            if u_applied == u_applied and recent.count(u_applied) == 1:
+                lag, known = recent.index(u_applied), True
             theta = self.advance(x, st.theta, ref, h, out)
         elif track:
             theta = self.tracked_estimates(x, st.theta, ref, u_applied)

@@ -59,19 +59,23 @@ class PIDController(DriveSlave):
 
     def gains(self) -> pid.PidGains:
         """The parameters as currently set."""
-        return self.parameters_as(pid.PidGains)
+        return self.__dict__.get("_cache_params") or self.parameters_as(pid.PidGains)
 
     def _measurement(self) -> float:
         return pid.select_measurement(self.omega1, self.omega2, self.gains())
 
     def _output(self) -> float:
-        return pid.pid_output(self.state, self.r, self._measurement(), self.u_track, self.active, self.gains())
+        g = self.gains()
+        return pid.pid_output(self.state, self.r, pid.select_measurement(self.omega1, self.omega2, g), self.u_track,
+                              self.active, g)
 
     def initialize(self) -> None:
         self.state = pid.initial_pid_state(y0=self._measurement())
 
     def step(self, t: float, h: float) -> None:
-        state = pid.pid_step(self.state, self.r, self._measurement(), self.u_track, self.active, h, self.gains())
+        g = self.gains()
+        state = pid.pid_step(self.state, self.r, pid.select_measurement(self.omega1, self.omega2, g), self.u_track,
+                             self.active, h, g)
         if not all(map(math.isfinite, state)):
             raise ValueError(f"the PID state became non-finite ({state}): the gains or inputs overflow")
         self.state = state

@@ -47,8 +47,12 @@ class ControlSwitch(DriveSlave):
                  depends_on=("select",), getter=lambda: self._output()[1] == switch.ACTIVE_ABC)
 
     def _output(self) -> tuple[float, int]:
-        return switch.switch_output(self.time + switch.TIME_TOLERANCE, self.u_pid, self.u_abc, self.t_switch,
-                                    self.T_blend, self.select_mode, self.select)
+        # Once per instant for the four outputs (self.now, inlined: read at every step).
+        out = self._now.get("out")
+        if out is None:
+            out = self._now["out"] = switch.switch_output(self.time + switch.TIME_TOLERANCE, self.u_pid, self.u_abc,
+                                                          self.t_switch, self.T_blend, self.select_mode, self.select)
+        return out
 
     def step(self, t: float, h: float) -> None:
         """Stateless: the communication time is the only thing that advances."""
