@@ -483,15 +483,18 @@ class Master:
         # Python, numpy and fmpy cost about 7 % of a step. Restored at the end of the loop.
         collecting = gc.isenabled()
         gc.disable()
+        pending: list[tuple] = []  # recorded rows not yet in ``rows``
         try:
             for k in range(n_steps + 1):
                 t = (k * step_ns) / 1e9 if ns_grid else k * step
                 evaluate_now()
                 if k % stride == 0 or k == n_steps:
                     times[row] = t
-                    rows[row] = read_record()
+                    pending.append(read_record())
                     row += 1
                     if row % check_every == 0:
+                        rows[row - check_every:row] = pending  # converted by numpy at once: cheaper than by row
+                        pending.clear()
                         stopped, row = self._diverged(times, rows, row, check_every, record, limit)
                         if stopped:
                             break
@@ -504,6 +507,8 @@ class Master:
         finally:
             if collecting:
                 gc.enable()
+        if pending:
+            rows[row - len(pending):row] = pending
         diverged, row = self._diverged(times, rows, row, row % check_every or check_every, record, limit)
         extra = {"doStep_s": dict(zip(comps, step_times, strict=True))} if time_steps else {}
         return RunResult(times[:row].copy(), {r: rows[:row, i].copy() for i, r in enumerate(record)},
