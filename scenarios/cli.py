@@ -184,6 +184,17 @@ def _crosscheck(args: argparse.Namespace) -> int:
     return 1 if problems else 0
 
 
+def _docs(args: argparse.Namespace) -> int:
+    from .build.docs import update_readmes
+
+    stale = update_readmes(check=args.check)
+    for readme in stale:
+        print(f"{'out of date' if args.check else 'updated'}: {readme}")
+    if not stale:
+        print("the readmes' variable tables are up to date")
+    return 1 if stale and args.check else 0
+
+
 def _sweep(args: argparse.Namespace) -> int:
     from .sweep.run import run_sweep
     from .sweep.studies import study
@@ -240,6 +251,10 @@ def main(argv: list[str] | None = None) -> int:
     p_build = sub.add_parser("build", help="build every FMU into fmus/")
     p_build.add_argument("names", nargs="*", help="model identifiers to build (default: all)")
     p_build.set_defaults(func=_build)
+
+    p_docs = sub.add_parser("docs", help="rewrite the variable tables of the FMUs' readmes from the FMU classes")
+    p_docs.add_argument("--check", action="store_true", help="only report the readmes that are out of date (exit 1)")
+    p_docs.set_defaults(func=_docs)
 
     p_lc = sub.add_parser("libcosim", help="run a scenario's SSP in libcosim and write the signals as CSV")
     _run_options(p_lc)
