@@ -174,3 +174,66 @@ def test_instances_in_one_process_are_independent(fmus, name):
         for inst in insts:
             inst.free()
     assert runs[0] == runs[1]
+
+
+#: Configurations in which every declared dependency can show (a dependency may hold only in
+#: some: the PID reads omega2 only with measured = 1, the switch reads select only in mode 1,
+#: the plant's Mf reads M_load only while the load is stuck).
+PROBES = {
+    "DrivePlant": [{"u_a": 3.0}, {"u_a": 0.0}],
+    "BacksteppingController": [MOVING["BacksteppingController"],
+                               {**MOVING["BacksteppingController"], "variant": 1}],
+    "PIDController": [MOVING["PIDController"], {**MOVING["PIDController"], "measured": 1, "Kp": 0.05}],
+    "ControlSwitch": [MOVING["ControlSwitch"], {**MOVING["ControlSwitch"], "select_mode": 1}],
+}
+
+
+def _outputs(inst: Instance) -> dict[str, object]:
+    values: dict[str, object] = {}
+    for kind, getter in (("Real", inst.fmu.getReal), ("Integer", inst.fmu.getInteger),
+                         ("Enumeration", inst.fmu.getInteger), ("Boolean", inst.fmu.getBoolean)):
+        out = [v for v in inst.md.modelVariables if v.causality == "output" and v.type == kind]
+        values.update(zip((v.name for v in out), getter([v.valueReference for v in out]), strict=True))
+    return values
+
+
+def _perturbed(var, value):
+    if var.type == "Real":
+        return value + 0.01 * (1.0 + abs(value))
+    if var.type == "Boolean":
+        return not value
+    return 1 - value if value in (0, 1) else value + 1
+
+
+@pytest.mark.parametrize("name", [n for n in NAMES if n != "ReferenceGenerator"])
+def test_outputs_read_exactly_their_declared_inputs(fmus, name):
+    """Generated from the modelDescription: within a step, changing an input changes only the
+    outputs that declare it (no under-declared feedthrough), and every declared dependency
+    changes its output in some probed state (no over-declaration)."""
+    md = read_model_description(fmus[name])
+    declared = {u.variable.name: {d.name for d in u.dependencies} for u in md.outputs}
+    inputs = [v for v in md.modelVariables if v.causality == "input"]
+    seen: set[tuple[str, str]] = set()
+    for start in PROBES.get(name, [MOVING[name]]):
+        inst = Instance(fmus[name])
+        inst.init(start)
+        for k in range(120):
+            if k % 12 == 0:
+                base = _outputs(inst)
+                for var in inputs:
+                    getter = {"Real": inst.fmu.getReal, "Boolean": inst.fmu.getBoolean}.get(var.type,
+                                                                                           inst.fmu.getInteger)
+                    value = getter([var.valueReference])[0]
+                    inst.set(var.name, _perturbed(var, value))
+                    now = _outputs(inst)
+                    for out, before in base.items():
+                        if now[out] != before:
+                            assert var.name in declared[out], f"{out} reads {var.name} but does not declare it"
+                            seen.add((out, var.name))
+                    inst.set(var.name, value)
+                    assert _outputs(inst) == base
+            inst.fmu.doStep(k * 1e-3, 1e-3)
+        assert not inst.errors()
+        inst.free()
+    declared_pairs = {(out, d) for out, deps in declared.items() for d in deps}
+    assert declared_pairs - seen == set(), "declared but never shown"

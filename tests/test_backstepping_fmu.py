@@ -32,8 +32,9 @@ def test_backstepping_dependencies(fmus):
     md = read_model_description(fmus["BacksteppingController"])
     deps = {u.variable.name: sorted(d.name for d in u.dependencies) for u in md.outputs}
     inputs = sorted(["omega2", "x2", "x3", "y_d", "dy_d", "d2y_d", "d3y_d"])
-    for name in ("z1", "z2", "z3", "V"):  # monitoring: the law at the inputs
-        assert deps[name] == inputs
+    # monitoring, the law at the inputs: z1 = x1 - y_d, z2 = x2 - alpha1, z3 = x3 - alpha2, V of them
+    assert deps["z1"] == sorted(["omega2", "y_d"]) and deps["z2"] == sorted(["omega2", "x2", "y_d", "dy_d"])
+    assert deps["z3"] == deps["V"] == sorted(["omega2", "x2", "x3", "y_d", "dy_d", "d2y_d"])
     # u_a is computed in doStep for the next communication point: no feedthrough, under any ordering
     assert deps["u_a"] == [] and deps["theta1_hat"] == [] and deps["theta2_hat"] == []
     initial = {u.variable.name: {d.name for d in u.dependencies} for u in md.initialUnknowns}

@@ -99,10 +99,14 @@ class BacksteppingController(DriveSlave):
         self.add("u_a", causality="output", unit="V",
                  description="Command u_a, limited to +-u_max, computed at the last doStep for now [V]",
                  depends_on=(), initial_depends_on=inputs, getter=lambda: self.state.outputs[0])
+        # What each error reads: z1 = x1 - y_d, z2 = x2 - alpha1(x1, x2, y_d, dy_d),
+        # z3 = x3 - alpha2(x1, x2, y_d, dy_d, d2y_d); d3y_d enters u only.
+        reads = {"z1": ("omega2", "y_d"), "z2": ("omega2", "x2", "y_d", "dy_d"),
+                 "z3": ("omega2", "x2", "x3", "y_d", "dy_d", "d2y_d")}
         for name, unit, index in (("z1", "rad/s", 1), ("z2", "rad", 2), ("z3", "rad/s", 3)):
             self.add(name, causality="output", unit=unit, description=f"Backstepping error {name} [{unit}]",
-                     depends_on=inputs, getter=lambda i=index: float(self._evaluate()[i]))
-        self.add("V", causality="output", unit="1", depends_on=inputs, getter=self._lyapunov,
+                     depends_on=reads[name], getter=lambda i=index: float(self._evaluate()[i]))
+        self.add("V", causality="output", unit="1", depends_on=reads["z3"], getter=self._lyapunov,
                  description="Lyapunov function z1^2/(2a1) + z2^2/2 + z3^2/2 + xi1^2/(2gamma) + xi2^2/(2beta), "
                              "mixed units, xi from theta1_true and theta2_true")
         self.add("theta1_hat", causality="output", unit="rad", description="Estimate of theta1 = delta [rad]",
