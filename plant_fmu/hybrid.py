@@ -453,11 +453,14 @@ class DriveIntegrator:
         return g[i], rows[i] @ mode_rhs(y, mode, w[0], w[1], self.p)
 
     @staticmethod
-    def _root(fun, lo: float, hi: float, xtol: float) -> float:
+    def _root(fun, lo: float, hi: float, xtol: float, closing: bool = False) -> float:
         """Zero of ``fun`` in [lo, hi] with fun(lo) > 0 >= fun(hi), to ``xtol``; returns a point with fun <= 0.
 
         ``fun`` returns ``(f, df)``; Newton steps where df is known, bisection otherwise
-        or when a Newton step leaves the bracket.
+        or when a Newton step leaves the bracket. With ``closing``, a converged Newton step is
+        pushed 0.9·xtol past the root, so the bracket closes at the next evaluation (without
+        it, convergence on the side fun > 0 can only shrink the bracket by bisection towards
+        the far end: ~40 more evaluations).
         """
         t = hi
         f, df = fun(t)
@@ -469,31 +472,7 @@ class DriveIntegrator:
             if hi - lo <= xtol:
                 break
             t_new = t - f / df if df else 0.5 * (lo + hi)
-            if not lo < t_new < hi:
-                t_new = 0.5 * (lo + hi)
-            t = t_new
-            f, df = fun(t)
-        return hi
-
-    @staticmethod
-    def _root_closing(fun, lo: float, hi: float, xtol: float) -> float:
-        """:meth:`_root` (same contract and Newton steps) that also closes the bracket once converged.
-
-        When Newton has converged on the side fun > 0, :meth:`_root` can only shrink the bracket
-        by bisection towards the far end (~40 more evaluations); here a converged step is pushed
-        0.9·xtol past the root instead, so the bracket closes at the next evaluation.
-        """
-        t = hi
-        f, df = fun(t)
-        for _ in range(200):
-            if f > 0:
-                lo = t
-            else:
-                hi = t
-            if hi - lo <= xtol:
-                break
-            t_new = t - f / df if df else 0.5 * (lo + hi)
-            if df and abs(t_new - t) < 0.5 * xtol:
+            if closing and df and abs(t_new - t) < 0.5 * xtol:
                 t_new = t + 0.9 * xtol if f > 0 else t - 0.9 * xtol
             if not lo < t_new < hi:
                 t_new = 0.5 * (lo + hi)
@@ -693,7 +672,7 @@ class DriveIntegrator:
                 g, r = poly(t)
                 return g + tol, r
 
-            t_i = self._root_closing(shifted, 0.0, hi, 1e-15 + 4e-16 * hi)
+            t_i = self._root(shifted, 0.0, hi, 1e-15 + 4e-16 * hi, closing=True)
             best = t_i if best is None else min(best, t_i)
         return best, coeffs
 
