@@ -10,7 +10,11 @@ In one process, interleaved run by run, median of ``--runs``:
    one ``setReal``, one ``getReal`` and one ``doStep`` per FMU per step;
 2. **monolithic**: the same plain functions as the FMUs, stepped with the same zero-order-hold
    semantics, without FMI (:mod:`scenarios.monolithic`);
-3. **master**: ``paper`` through the project's master, every step recorded;
+3. **master**: ``paper`` through the project's master, every step recorded. Its wall time
+   includes the run's instantiation of the five FMUs, which the floor's leaves out: the first
+   one in a process imports their Python code (and compiles it when ``PYTHONDONTWRITEBYTECODE``
+   is set, as on the project's machines), about 0.1 s, i.e. some 20 µs per step of a 5 s run and
+   1 µs of a 100 s one (a second run in the same process times the steps alone);
 4. **ClosedLoop.fmu** through ``fmpy.simulate_fmu`` (in a child process: the container embeds
    the same FMUs), timed inside the child;
 5. **libcosim**: ``paper``'s SSP, and ClosedLoop.fmu alone, in libcosim (child processes,
