@@ -29,3 +29,12 @@ THETA2 = ALPHA / J2
 #: model is used (the plant's smooth options, the backstepping design model): a·δ = 0.6 < 1.
 SMOOTH_A = 30.0  #: 1/rad
 SMOOTH_B = 9.0  #: s/rad
+
+# The rig's sensors and sampling (the Sensors FMU's defaults, and the observer's).
+ENCODER_CPR = 4096  #: lines per revolution of each incremental encoder (4·cpr quadrature counts)
+SAMPLE_PERIOD = 1.0e-3  #: s, the digital controller's sampling period (1 kHz)
+SENSOR_DELAY = 1  #: communication steps from a sample to its output (sampling and computation)
+TACHO_NOISE_PSD = 2.0e-7  #: (rad/s)²/Hz, one-sided noise density of the tachometer (0.01 rad/s rms in 500 Hz)
+TACHO_TAU = 1.0e-3  #: s, time constant of the tachometer's first-order filter
+#: rad/s, the tachometer's noise at its output: S/(4τ) is the variance of white noise through 1/(τs + 1)
+TACHO_STD = (TACHO_NOISE_PSD / (4.0 * TACHO_TAU)) ** 0.5

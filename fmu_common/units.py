@@ -31,4 +31,8 @@ UNITS: dict[str, dict[str, int]] = {
     "V/rad": {"kg": 1, "m": 2, "s": -3, "A": -1, "rad": -1},
     "V.s2/rad": {"kg": 1, "m": 2, "s": -1, "A": -1, "rad": -1},
     "s/rad": {"s": 1, "rad": -1},
+    # noise densities (one-sided, per Hz): (rad/s)²/Hz, (N·m)²/Hz, (N·m/s)²/Hz
+    "rad2/s": {"rad": 2, "s": -1},
+    "N2.m2.s": {"kg": 2, "m": 4, "s": -3},
+    "N2.m2/s": {"kg": 2, "m": 4, "s": -5},
 }

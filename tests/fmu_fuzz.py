@@ -199,8 +199,17 @@ class Fuzzer:
             elif kind == "Integer":
                 lo = int(var.min) if var.min is not None else None
                 hi = int(var.max) if var.max is not None else None
-                for value in range(lo if lo is not None else -2, (hi if hi is not None else 2) + 1):
-                    self.accepted(inst, mode, var, value, constraint_ok=True)
+                first, last = lo if lo is not None else -2, hi if hi is not None else 2
+                if last - first <= 16:  # every value
+                    for value in range(first, last + 1):
+                        self.accepted(inst, mode, var, value, constraint_ok=True)
+                else:  # the ends, and values drawn in between
+                    for value in (first, first + 1, last - 1, last):
+                        self.accepted(inst, mode, var, value, constraint_ok=True)
+                    options = dict(max_examples=self.examples, deadline=None, database=None, derandomize=True,
+                                   suppress_health_check=list(HealthCheck))
+                    self.run(given(st.integers(min_value=first, max_value=last))(settings(**options)(
+                        lambda v: self.accepted(inst, mode, var, v, constraint_ok=True))))
                 if lo is not None:
                     self.refused(inst, mode, var, "Integer", lo - 1, "below min")
                 if hi is not None:

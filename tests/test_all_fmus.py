@@ -114,6 +114,8 @@ MOVING = {
     "PIDController": {"r": 10.0, "omega1": 9.0, "omega2": 9.0},
     "ControlSwitch": {"u_pid": 1.0, "u_abc": 2.0, "t_switch": 0.06, "T_blend": 0.03},
     "ReferenceGenerator": {"amplitude": 2.0, "period": 0.2, "M_step": 0.1, "t_load": 0.08},
+    "Sensors": {"q1": 1.0, "q2": 0.5, "omega1": 3.0, "tacho": True, "angle_noise": 1e-3},
+    "DriveObserver": {"u_a": 3.0, "q1_m": 0.01, "q2_m": -0.01},
 }
 
 
@@ -149,6 +151,8 @@ OTHER = {
     "PIDController": {"r": -4.0, "omega1": 2.0, "Kp": 1.0},
     "ControlSwitch": {"u_pid": -1.0, "u_abc": 3.0, "t_switch": 0.02},
     "ReferenceGenerator": {"amplitude": 5.0, "period": 0.05},
+    "Sensors": {"q1": -2.0, "q2": 0.3, "omega1": -1.0, "tacho": True, "angle_noise": 2e-3, "seed": 7},
+    "DriveObserver": {"u_a": -2.0, "J1": 2e-3},
 }
 
 

@@ -66,6 +66,8 @@ FMUS: tuple[FmuSpec, ...] = (
     _spec("PIDController", "controller_fmu.pid"),
     _spec("ControlSwitch", "controller_fmu.switch"),
     _spec("ReferenceGenerator", "reference_fmu"),
+    _spec("Sensors", "sensors_fmu"),
+    _spec("DriveObserver", "controller_fmu.observer"),
 )
 
 

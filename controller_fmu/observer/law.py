@@ -1,0 +1,342 @@
+"""State observer of the two-mass drive: ω1, ω2, x2 = q1 − q2, x3 = ω1 − ω2 from the encoders.
+
+Plain functions, numpy only, no FMI (the adapter is :mod:`controller_fmu.observer.fmu`).
+README.md has the equations, the design and the measurements that chose it.
+
+Model: the drive's equations with its known coefficients, a nominal backlash and friction,
+and two unknown torques as states::
+
+    q1' = ω1        J1·ω1' = km·(u_r − ke·ω1)/R − Ts(q1 − q2) − d1
+    q2' = ω2        J2·ω2' = Ts(q1 − q2) − α·tanh(b·ω2) − d2
+    d1' = 0         d2' = 0                       (random walks in the filter)
+
+with u_r = clip(ka·u_a, ±u_max) the amplifier's output for the applied command u_a,
+Ts(x2) = C·(x2 − clip(x2, −δ, δ)) the dead-zone shaft with the nominal half gap δ, and d1,
+d2 what the model does not know (motor side: its friction, model errors; load side: the load
+torque, the error of the nominal friction and backlash). The measurements are the encoders'
+decoded angles (and, if fitted, the tachometer) of a sample taken at ``t_sample``.
+
+Per communication step [t_k, t_k + h] with u_a held:
+
+* **prediction**: the model integrated by classical RK4 (substeps of at most ``MAX_SUBSTEP``);
+* **correction**, when a new sample arrives: a Kalman filter on the model linearized in
+  contact. The estimate of the instant the sample was taken (kept in the history) is
+  corrected, x⁺ = x⁻ + K·(y − H·x⁻), K = P⁻Hᵀ(HP⁻Hᵀ + R)⁻¹, and the steps since then are
+  predicted again with the commands applied meanwhile: the sensor's delay is compensated and
+  the output is the estimate of t_k + h;
+* **covariance**: P⁻ = Φ P⁺ Φᵀ + Q over the interval between samples, with a small base
+  process noise Q (the model is trusted: quantization does not reach the estimate) and a
+  large one added while an innovation leaves ±``window`` counts (the model is wrong for a
+  moment: a reversal through the gap, a load step; the gain rises within a few samples and
+  decays again as the samples agree with the model). R is the encoders' quantization noise
+  Δ²/12 (and the tachometer's variance).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import NamedTuple
+
+import numpy as np
+
+from fmu_common import rig, rules
+
+#: Largest RK4 substep of the prediction [s].
+MAX_SUBSTEP = 1e-3
+#: Largest admissible history (steps of measurement lag that can be compensated).
+MAX_HISTORY = 64
+N_STATES = 6
+Q1, W1, Q2, W2, D1, D2 = range(N_STATES)
+
+
+@dataclass(frozen=True)
+class ObserverParameters:
+    """The observer's model and noise design (SI units; defaults: :mod:`fmu_common.rig`)."""
+
+    J1: float = rig.J1
+    J2: float = rig.J2
+    C: float = rig.C
+    km: float = rig.KM
+    ke: float = rig.KE
+    R: float = rig.R
+    ka: float = rig.KA
+    u_max: float = rig.U_R_MAX  # V, the amplifier's limit on u_r
+    delta: float = rig.DELTA  # rad, nominal half gap of the model's dead zone
+    alpha: float = rig.ALPHA  # N·m, nominal Coulomb friction of the model
+    b: float = rig.SMOOTH_B  # s/rad, smoothing of the model's friction tanh(b·ω2)
+    cpr1: int = rig.ENCODER_CPR  # lines per revolution of the motor encoder (its quantization)
+    cpr2: int = rig.ENCODER_CPR  # of the load encoder
+    tacho: bool = False  # correct with the tachometer reading too
+    tacho_std: float = rig.TACHO_STD  # rad/s, std of the tachometer's noise per sample
+    torque_psd: float = 1.0e-18  # (N·m)²/Hz, base white torque noise on each mass
+    drift_psd: float = 1.0e-14  # (N·m/s)²/Hz, base random walk of d1 and d2
+    boost_torque_psd: float = 1.0e-8  # (N·m)²/Hz, added while an innovation is outside the window
+    boost_drift_psd: float = 1.0e-6  # (N·m/s)²/Hz, added likewise
+    window: float = 1.0  # counts: an innovation beyond ±window quanta boosts the process noise
+    max_lag: int = 8  # steps of history: the oldest sample that can still be used
+
+
+LIMITS: dict[str, rules.Range | frozenset[int]] = {
+    **{n: rules.POSITIVE for n in ("J1", "J2", "C", "km", "ke", "R", "ka", "u_max", "b")},
+    "delta": rules.NON_NEGATIVE, "alpha": rules.NON_NEGATIVE,
+    "cpr1": rules.Range(1, 1 << 24), "cpr2": rules.Range(1, 1 << 24),
+    # noise levels: positive, and bounded so that the covariance stays far from overflow
+    "tacho_std": rules.Range(0.0, 1e6, min_open=True),
+    "torque_psd": rules.Range(0.0, 1e6, min_open=True), "drift_psd": rules.Range(0.0, 1e6, min_open=True),
+    "boost_torque_psd": rules.Range(0.0, 1e6), "boost_drift_psd": rules.Range(0.0, 1e6),  # 0: a plain filter
+    "window": rules.POSITIVE, "max_lag": rules.Range(0, MAX_HISTORY),
+}
+
+
+def parameter_problems(p: ObserverParameters) -> list[str]:
+    """One message per invalid parameter of ``p``."""
+    return rules.problems(p, LIMITS)
+
+
+# ---------------------------------------------------------------------------------------- model
+def motor_voltage(u_a: float, p: ObserverParameters) -> float:
+    """The amplifier's output u_r = clip(ka·u_a, ±u_max) [V]."""
+    return min(max(p.ka * u_a, -p.u_max), p.u_max)
+
+
+def shaft_torque(x2: float, p: ObserverParameters) -> float:
+    """The model's dead-zone shaft torque C·(x2 − clip(x2, −δ, δ)) [N·m]."""
+    if x2 > p.delta:
+        return p.C * (x2 - p.delta)
+    if x2 < -p.delta:
+        return p.C * (x2 + p.delta)
+    return 0.0
+
+
+def rhs(x: Sequence[float], u_r: float, p: ObserverParameters) -> tuple[float, float, float, float]:
+    """Derivatives of (q1, ω1, q2, ω2) of the model at ``x`` with motor voltage ``u_r``."""
+    q1, w1, q2, w2, d1, d2 = x
+    ts = shaft_torque(q1 - q2, p)
+    tm = p.km * (u_r - p.ke * w1) / p.R
+    return (w1, (tm - ts - d1) / p.J1, w2, (ts - p.alpha * math.tanh(p.b * w2) - d2) / p.J2)
+
+
+def predict(x: Sequence[float], u_a: float, h: float, p: ObserverParameters) -> tuple[float, ...]:
+    """The estimate after ``h`` seconds with ``u_a`` held (RK4; d1, d2 constant)."""
+    u_r = motor_voltage(u_a, p)
+    n = max(1, math.ceil(h / MAX_SUBSTEP - 1e-9))
+    dt = h / n
+    q1, w1, q2, w2, d1, d2 = x
+    for _ in range(n):
+        k1 = rhs((q1, w1, q2, w2, d1, d2), u_r, p)
+        k2 = rhs((q1 + 0.5 * dt * k1[0], w1 + 0.5 * dt * k1[1], q2 + 0.5 * dt * k1[2], w2 + 0.5 * dt * k1[3],
+                  d1, d2), u_r, p)
+        k3 = rhs((q1 + 0.5 * dt * k2[0], w1 + 0.5 * dt * k2[1], q2 + 0.5 * dt * k2[2], w2 + 0.5 * dt * k2[3],
+                  d1, d2), u_r, p)
+        k4 = rhs((q1 + dt * k3[0], w1 + dt * k3[1], q2 + dt * k3[2], w2 + dt * k3[3], d1, d2), u_r, p)
+        q1 += dt / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+        w1 += dt / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        q2 += dt / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        w2 += dt / 6.0 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+    return (q1, w1, q2, w2, d1, d2)
+
+
+# ---------------------------------------------------------------------------------------- filter design
+def linear_model(p: ObserverParameters) -> tuple[np.ndarray, np.ndarray]:
+    """A of the model linearized in contact (friction slope 0), and G, the inputs of the process noise.
+
+    The noise inputs are a torque on each mass and the rates of d1 and d2.
+    """
+    a = np.zeros((N_STATES, N_STATES))
+    a[Q1, W1] = a[Q2, W2] = 1.0
+    a[W1, Q1], a[W1, Q2], a[W1, W1], a[W1, D1] = -p.C / p.J1, p.C / p.J1, -p.km * p.ke / (p.R * p.J1), -1.0 / p.J1
+    a[W2, Q1], a[W2, Q2], a[W2, D2] = p.C / p.J2, -p.C / p.J2, -1.0 / p.J2
+    g = np.zeros((N_STATES, 4))
+    g[W1, 0], g[W2, 1], g[D1, 2], g[D2, 3] = 1.0 / p.J1, 1.0 / p.J2, 1.0, 1.0
+    return a, g
+
+
+def measurement_matrix(p: ObserverParameters) -> np.ndarray:
+    """H: the encoders' angles (and the tachometer's ω1) from the state."""
+    rows = [[1.0, 0, 0, 0, 0, 0], [0, 0, 1.0, 0, 0, 0]] + ([[0, 1.0, 0, 0, 0, 0]] if p.tacho else [])
+    return np.array(rows, dtype=float)
+
+
+def quanta(p: ObserverParameters) -> tuple[float, float]:
+    """The encoders' quanta Δ = 2π/(4·cpr) [rad]."""
+    return 2.0 * math.pi / (4 * p.cpr1), 2.0 * math.pi / (4 * p.cpr2)
+
+
+def measurement_variance(p: ObserverParameters) -> np.ndarray:
+    """R: the quantization noise Δ²/12 of each encoder (and the tachometer's variance)."""
+    var = [d * d / 12.0 for d in quanta(p)] + ([p.tacho_std ** 2] if p.tacho else [])
+    return np.diag(var)
+
+
+def expm(m: np.ndarray) -> np.ndarray:
+    """Matrix exponential: scaling and squaring of a degree-16 Taylor polynomial (small matrices)."""
+    norm = float(np.max(np.sum(np.abs(m), axis=1)))
+    s = max(0, math.ceil(math.log2(norm)) + 1) if norm > 0.5 else 0
+    a = m / (2.0 ** s)
+    result = np.eye(m.shape[0])
+    term = np.eye(m.shape[0])
+    for k in range(1, 17):
+        term = term @ a / k
+        result = result + term
+    for _ in range(s):
+        result = result @ result
+    return result
+
+
+def discretize(a: np.ndarray, g: np.ndarray, psd: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Φ = e^{A·t} and the covariance Q of the process noise over ``t`` (Van Loan's method).
+
+    ``psd`` holds one-sided densities S of white noises, i.e. w(t)w(s)ᵀ = (S/2)·δ(t − s).
+    """
+    n = a.shape[0]
+    qc = g @ np.diag(0.5 * psd) @ g.T
+    m = np.zeros((2 * n, 2 * n))
+    m[:n, :n] = -a
+    m[:n, n:] = qc
+    m[n:, n:] = a.T
+    e = expm(m * t)
+    phi = e[n:, n:].T
+    qd = phi @ e[:n, n:]
+    return phi, 0.5 * (qd + qd.T)
+
+
+def dare_filter(phi: np.ndarray, h: np.ndarray, q: np.ndarray, r: np.ndarray, iterations: int = 80) -> np.ndarray:
+    """The stationary prior covariance P of a Kalman filter, by structure-preserving doubling.
+
+    P = Φ P Φᵀ − Φ P Hᵀ (H P Hᵀ + R)⁻¹ H P Φᵀ + Q, solved as the control DARE of (Φᵀ, Hᵀ).
+    """
+    n = phi.shape[0]
+    eye = np.eye(n)
+    a_k, g_k, h_k = phi.T.copy(), h.T @ np.linalg.solve(r, h), q.copy()
+    for _ in range(iterations):
+        w = np.linalg.solve(eye + g_k @ h_k, np.hstack([a_k, g_k]))
+        w_a, w_g = w[:, :n], w[:, n:]
+        h_next = h_k + a_k.T @ h_k @ w_a
+        g_k = g_k + a_k @ w_g @ a_k.T
+        a_k = a_k @ w_a
+        converged = np.max(np.abs(h_next - h_k)) <= 1e-13 * max(1e-300, float(np.max(np.abs(h_next))))
+        h_k = h_next
+        if converged:
+            break
+    return 0.5 * (h_k + h_k.T)
+
+
+@lru_cache(maxsize=32)
+def transition(p: ObserverParameters, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Φ, the base Q and the boost Q over ``t`` seconds (shared by instances with the same parameters)."""
+    a, g = linear_model(p)
+    phi, q_base = discretize(a, g, np.array([p.torque_psd, p.torque_psd, p.drift_psd, p.drift_psd]), t)
+    _, q_boost = discretize(a, g, np.array([p.boost_torque_psd, p.boost_torque_psd, p.boost_drift_psd,
+                                            p.boost_drift_psd]), t)
+    return phi, q_base, q_boost
+
+
+def stationary_covariance(p: ObserverParameters, t: float, boosted: bool) -> np.ndarray:
+    """The prior covariance the filter settles at with samples every ``t`` seconds, base or boosted noise."""
+    phi, q_base, q_boost = transition(p, t)
+    return dare_filter(phi, measurement_matrix(p), q_base + q_boost if boosted else q_base,
+                       measurement_variance(p))
+
+
+def error_poles(p: ObserverParameters, t: float, boosted: bool) -> np.ndarray:
+    """Continuous-time equivalents ln(λ)/t [1/s] of the stationary filter's error dynamics (I − KH)Φ."""
+    phi, _, _ = transition(p, t)
+    prior = stationary_covariance(p, t, boosted)
+    hm, r = measurement_matrix(p), measurement_variance(p)
+    k = prior @ hm.T @ np.linalg.inv(hm @ prior @ hm.T + r)
+    return np.log((np.linalg.eigvals((np.eye(N_STATES) - k @ hm) @ phi)).astype(complex)) / t
+
+
+# ---------------------------------------------------------------------------------------- the observer
+class Entry(NamedTuple):
+    """One step of history: the estimate at its start (from the samples known then) and its input."""
+
+    t: float  # s, start of the step
+    x: tuple[float, ...]  # estimate at t
+    u_a: float  # V, command held over the step
+    h: float  # s, step size
+
+
+class ObserverState(NamedTuple):
+    """The observer's whole state (``cov`` is never changed in place)."""
+
+    x: tuple[float, ...]  # estimate at the current time
+    history: tuple[Entry, ...]  # the last steps, oldest first
+    t_last: float  # s, when the last sample used was taken (−inf: none yet)
+    cov: np.ndarray  # covariance after the last correction (P⁺), or the prior of the first sample
+    boosted: bool  # the last correction's innovation was outside the window
+    innovation: tuple[float, ...]  # y − H·x⁻ of the last correction (rad, rad[, rad/s])
+
+
+def initial_state(p: ObserverParameters, q1_m: float, q2_m: float, omega1: float = 0.0,
+                  omega2: float = 0.0, t_sample: float = 1e-3) -> ObserverState:
+    """The start: the measured angles, the given speeds, no unknown torque, the boosted filter's covariance.
+
+    ``t_sample`` is the sampling period the initial covariance is designed for.
+    """
+    x = (q1_m, omega1, q2_m, omega2, 0.0, 0.0)
+    cov = stationary_covariance(p, t_sample, boosted=True)
+    return ObserverState(x, (), -math.inf, cov, False, (0.0,) * (3 if p.tacho else 2))
+
+
+def correct(x: Sequence[float], prior: np.ndarray, y: Sequence[float],
+            p: ObserverParameters) -> tuple[tuple[float, ...], np.ndarray, tuple[float, ...], bool]:
+    """Kalman correction of ``x`` (prior covariance ``prior``) with ``y`` = (q1_m, q2_m[, ω1_m]).
+
+    Returns the corrected estimate, its covariance (Joseph form), the innovation and whether it
+    left the window.
+    """
+    hm, r = measurement_matrix(p), measurement_variance(p)
+    innov = np.array([y[0] - x[Q1], y[1] - x[Q2]] + ([y[2] - x[W1]] if p.tacho else []))
+    s = hm @ prior @ hm.T + r
+    k = prior @ hm.T @ np.linalg.inv(s)
+    corrected = np.asarray(x, dtype=float) + k @ innov
+    i_kh = np.eye(N_STATES) - k @ hm
+    post = i_kh @ prior @ i_kh.T + k @ r @ k.T
+    d1, d2 = quanta(p)
+    outside = abs(innov[0]) > p.window * d1 or abs(innov[1]) > p.window * d2
+    return tuple(corrected.tolist()), 0.5 * (post + post.T), tuple(innov.tolist()), outside
+
+
+def step(state: ObserverState, t: float, h: float, u_a: float, y: Sequence[float], t_sample: float,
+         p: ObserverParameters) -> ObserverState:
+    """The state after ``doStep(t, h)``: ``y`` = (q1_m, q2_m[, ω1_m]) sampled at ``t_sample``, ``u_a`` held.
+
+    A sample is new when it was taken after the last one used; it must be one of the
+    history's instants (within a millionth of a step). Raises ValueError otherwise, or when the
+    estimate becomes non-finite.
+    """
+    tol = 1e-6 * h + 1e-9 * max(1.0, abs(t))
+    history = (*state.history, Entry(t, tuple(state.x), u_a, h))[-(p.max_lag + 1):]
+    if not t_sample > state.t_last + tol:
+        x = predict(state.x, u_a, h, p)
+        if not all(map(math.isfinite, x)):
+            raise ValueError(f"the estimate became non-finite ({x}): the inputs or parameters overflow")
+        return state._replace(x=x, history=history)
+    if t_sample > t + tol:
+        raise ValueError(f"the sample is stamped t_sample = {t_sample!r} s, after the step's start t = {t!r} s")
+    j = next((i for i, e in enumerate(history) if abs(e.t - t_sample) <= tol), None)
+    if j is None:
+        raise ValueError(f"the sample taken at t_sample = {t_sample!r} s is not in the history (the last "
+                         f"{len(history)} communication points from {history[0].t!r} s; max_lag = {p.max_lag})")
+    prior = state.cov
+    if math.isfinite(state.t_last):  # the covariance after the last correction, predicted to this sample
+        phi, q_base, q_boost = transition(p, round(t_sample - state.t_last, 12))
+        prior = phi @ prior @ phi.T + (q_base + q_boost if state.boosted else q_base)
+    x, post, innov, outside = correct(history[j].x, prior, y, p)
+    entries = list(history)
+    for i in range(j, len(entries)):  # the steps since the sample, again, with their commands
+        entries[i] = entries[i]._replace(x=x)
+        x = predict(x, entries[i].u_a, entries[i].h, p)
+    if not (all(map(math.isfinite, x)) and np.all(np.isfinite(post))):
+        raise ValueError(f"the estimate became non-finite ({x}): the inputs or parameters overflow")
+    return ObserverState(x, tuple(entries), t_sample, post, outside, innov)
+
+
+def estimates(x: Sequence[float]) -> dict[str, float]:
+    """What a controller reads: ω1, ω2, x2 = q1 − q2, x3 = ω1 − ω2, and the rest of the state."""
+    q1, w1, q2, w2, d1, d2 = x
+    return {"q1": q1, "omega1": w1, "q2": q2, "omega2": w2, "x2": q1 - q2, "x3": w1 - w2, "d1": d1, "d2": d2}
