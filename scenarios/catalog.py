@@ -3,6 +3,11 @@
 One description drives the project's master (:mod:`scenarios.master`), the SSP export
 (:mod:`scenarios.interop.ssp`), the containers (:mod:`scenarios.build.container`) and the
 sweeps.
+
+Two wirings exist (:data:`WIRINGS`): ``exact``, where the controllers read the plant's true
+ω1, ω2, x2 and x3, and ``measured`` (the rig), where the plant's angles and motor speed go
+through the ``Sensors`` FMU (encoders, optional tachometer) to the ``DriveObserver``, whose
+estimates both controllers read. A scenario has one wiring; a variant may name another.
 """
 
 from __future__ import annotations
@@ -47,6 +52,31 @@ RECORD: tuple[str, ...] = (
     "abc.theta1_hat", "abc.theta2_hat", "abc.z1", "abc.z2", "abc.z3", "abc.V",
 )
 
+#: The rig: the controllers read the observer's estimates, the observer the sensors and the applied voltage.
+RIG_COMPONENTS: dict[str, str] = {**COMPONENTS, "sensors": "Sensors", "observer": "DriveObserver"}
+_MEASURED = {"pid.omega1": "observer.omega1", "pid.omega2": "observer.omega2", "abc.omega2": "observer.omega2",
+             "abc.x2": "observer.x2", "abc.x3": "observer.x3"}
+RIG_CONNECTIONS: tuple[tuple[str, str], ...] = (
+    ("plant.q1", "sensors.q1"),
+    ("plant.q2", "sensors.q2"),
+    ("plant.omega1", "sensors.omega1"),
+    ("sensors.q1_m", "observer.q1_m"),
+    ("sensors.q2_m", "observer.q2_m"),
+    ("sensors.omega1_m", "observer.omega1_m"),
+    ("sensors.t_sample", "observer.t_sample"),
+    ("switch.u", "observer.u_a"),
+    *((_MEASURED.get(dst, src), dst) for src, dst in CONNECTIONS),
+)
+RIG_RECORD: tuple[str, ...] = (
+    *RECORD, "plant.x3", "sensors.q1_m", "sensors.q2_m", "sensors.count1", "sensors.count2",
+    "observer.omega1", "observer.omega2", "observer.x2", "observer.x3", "observer.d1", "observer.d2",
+)
+#: Wiring name -> (components, connections, recorded signals).
+WIRINGS: dict[str, tuple[dict[str, str], tuple[tuple[str, str], ...], tuple[str, ...]]] = {
+    "exact": (COMPONENTS, CONNECTIONS, RECORD),
+    "measured": (RIG_COMPONENTS, RIG_CONNECTIONS, RIG_RECORD),
+}
+
 
 @dataclass(frozen=True)
 class Phase:
@@ -71,14 +101,28 @@ class Scenario:
     components: dict[str, str] = field(default_factory=lambda: dict(COMPONENTS))
     connections: tuple[tuple[str, str], ...] = CONNECTIONS
     record: tuple[str, ...] = RECORD
+    #: Variants wired otherwise than the scenario: label -> a key of :data:`WIRINGS`.
+    variant_wiring: dict[str, str] = field(default_factory=dict)
+    #: What the run reports besides the metrics: "" nothing, "rig" the rig's bars and figure.
+    report: str = ""
 
-    def variant_parameters(self, label: str = "", overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-        """Parameters of one variant: the scenario's, the variant's, then ``overrides``, with the monitoring truth.
+    def variant(self, label: str) -> Scenario:
+        """The scenario of one variant alone, with that variant's wiring."""
+        params = dict(self.variants)[label]
+        comps, conns, record = (WIRINGS[self.variant_wiring[label]] if label in self.variant_wiring
+                                else (self.components, self.connections, self.record))
+        return replace(self, components=dict(comps), connections=conns, record=record, variants=((label, params),),
+                       variant_wiring={})
+
+    def variant_parameters(self, label: str | None = None, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Parameters of one variant (default: the first): the scenario's, the variant's, then ``overrides``.
 
         A backstepping controller's monitoring truth (``theta1_true``, ``theta2_true``, for its
         output V) follows the plant's δ, α and J2, so a variant that changes the plant changes
         the truth with it; explicit values are kept.
         """
+        if label is None:
+            label = self.variants[0][0]
         params = {**self.parameters, **dict(self.variants)[label], **(overrides or {})}
         theta1, theta2 = true_theta(params)
         truth = {f"{c}.{k}": v for c, m in self.components.items() if m == "BacksteppingController"
@@ -114,6 +158,24 @@ def _switched(t_switch: float, stop: float) -> tuple[Phase, ...]:
     return (Phase("PID", 0.0, t_switch), Phase("ABC", t_switch, stop))
 
 
+#: The references of the paper's experiment and of the tracking scenario.
+PAPER_REFERENCE: dict[str, Any] = {"ref.y0": 10.0}
+TRACKING_REFERENCE: dict[str, Any] = {"ref.y0": 0.0, "ref.amplitude": 10.0, "ref.period": 10.0}
+
+
+def encoders(cpr: int) -> dict[str, Any]:
+    """Parameters of a rig with two encoders of ``cpr`` lines: the sensors', and the observer's noise model."""
+    return {f"{c}.{n}": cpr for c in ("sensors", "observer") for n in ("cpr1", "cpr2")}
+
+
+def _rig_variants() -> tuple[tuple[str, dict[str, Any]], ...]:
+    variants = []
+    for name, ref in (("paper", PAPER_REFERENCE), ("tracking", TRACKING_REFERENCE)):
+        variants.append((f"{name}-exact", dict(ref)))
+        variants += [(f"{name}-{cpr}", {**ref, **encoders(cpr)}) for cpr in (4096, 1024)]
+    return tuple(variants)
+
+
 SCENARIOS: dict[str, Scenario] = {
     s.name: s
     for s in (
@@ -122,7 +184,7 @@ SCENARIOS: dict[str, Scenario] = {
             "The paper's experiment (Fig. 3): y_d = 10 rad/s, PID for 50 s, then the corrected adaptive "
             "backstepping for 50 s.",
             100.0,
-            {"ref.y0": 10.0, "switch.t_switch": 50.0},
+            {**PAPER_REFERENCE, "switch.t_switch": 50.0},
             _switched(50.0, 100.0),
         ),
         Scenario(
@@ -137,7 +199,7 @@ SCENARIOS: dict[str, Scenario] = {
             "A sine reference y_d = 10*sin(2*pi*t/10) rad/s that reverses through zero speed, crossing the "
             "backlash gap and the stiction: PID for 50 s, then adaptive backstepping.",
             100.0,
-            {"ref.y0": 0.0, "ref.amplitude": 10.0, "ref.period": 10.0, "switch.t_switch": 50.0},
+            {**TRACKING_REFERENCE, "switch.t_switch": 50.0},
             _switched(50.0, 100.0),
         ),
         Scenario(
@@ -156,6 +218,21 @@ SCENARIOS: dict[str, Scenario] = {
             {"ref.y0": 10.0, "switch.t_switch": 50.0},
             _switched(50.0, 100.0),
             variants=tuple((f"delta={d:g}", {"plant.delta": d}) for d in (0.0, 0.01, 0.02, 0.03)),
+        ),
+        Scenario(
+            "rig",
+            "'paper' and 'tracking' on a rig's sensors: encoders of 4096 and 1024 lines on q1 and q2, no "
+            "tachometer, sampled at 1 kHz with one step of delay; both controllers read the DriveObserver's "
+            "estimates. The -exact variants are the same runs on the plant's true state.",
+            100.0,
+            {"switch.t_switch": 50.0},
+            _switched(50.0, 100.0),
+            variants=_rig_variants(),
+            components=dict(RIG_COMPONENTS),
+            connections=RIG_CONNECTIONS,
+            record=RIG_RECORD,
+            variant_wiring={"paper-exact": "exact", "tracking-exact": "exact"},
+            report="rig",
         ),
     )
 }

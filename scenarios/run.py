@@ -31,8 +31,8 @@ class Report:
 
 def run_scenario(scenario: Scenario, out_dir: Path, stop_time: float | None = None, step: float | None = None,
                  overrides: dict[str, Any] | None = None, plot: bool = True, ordering: str = "gauss-seidel",
-                 output_interval: float | None = None) -> Report:
-    """Simulate every variant of ``scenario`` and write its outputs into ``out_dir``."""
+                 output_interval: float | None = None, variants: list[str] | None = None) -> Report:
+    """Simulate every variant of ``scenario`` (or those in ``variants``) and write its outputs into ``out_dir``."""
     if build.missing_fmus():
         build.build_all()
     if stop_time is not None:
@@ -44,14 +44,19 @@ def run_scenario(scenario: Scenario, out_dir: Path, stop_time: float | None = No
     ssp_files: list[Path] = []
     truths = {}
     for label, _ in scenario.variants:
-        params = scenario.variant_parameters(label, overrides)
+        if variants is not None and label not in variants:
+            continue
+        one = scenario.variant(label)  # with its wiring
+        # an override applies to the variants that have its component
+        params = one.variant_parameters(label, {k: v for k, v in (overrides or {}).items()
+                                                if k.split(".", 1)[0] in one.components})
         truths[label] = true_theta(params)
-        master = Master(scenario.components, list(scenario.connections), params, ordering=ordering)
-        res = master.run(scenario.stop_time, h, record=list(scenario.record), output_interval=output_interval)
+        master = Master(one.components, list(one.connections), params, ordering=ordering)
+        res = master.run(one.stop_time, h, record=list(one.record), output_interval=output_interval)
         results[label] = res
         stem = scenario.name + (f"_{label}" if label else "")
         csv_files.append(write_csv(out_dir / f"{stem}.csv", res))
-        ssp_files.append(export_ssp(scenario, out_dir / f"{stem}.ssp", params, step=h))
+        ssp_files.append(export_ssp(one, out_dir / f"{stem}.ssp", params, step=h))
         metrics += [(label, phase_metrics(res.time, res.data, p)) for p in scenario.phases]
     table = format_table(metrics)
     (out_dir / f"{scenario.name}_metrics.txt").write_text(table + "\n")
