@@ -19,6 +19,7 @@ class Instance:
         self.md = read_model_description(path)
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.log: list[tuple[int, str]] = []
+        self.initialized = False
 
         def logger(_env, _name, status, _category, message):
             self.log.append((status, message.decode().replace("%%", "%")))
@@ -35,6 +36,7 @@ class Instance:
         self.fmu.instantiate(callbacks=self.callbacks, loggingOn=logging_on)
 
     def init(self, start: dict[str, float] | None = None, t0: float = 0.0) -> None:
+        self.initialized = True
         self.fmu.setupExperiment(startTime=t0)
         self.fmu.enterInitializationMode()
         for k, v in (start or {}).items():
@@ -57,5 +59,6 @@ class Instance:
         return [m for s, m in self.log if s >= 3]
 
     def free(self) -> None:
-        self.fmu.terminate()
+        if self.initialized:  # fmi2Terminate is for an initialized instance
+            self.fmu.terminate()
         self.fmu.freeInstance()
