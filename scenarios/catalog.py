@@ -68,7 +68,7 @@ RIG_CONNECTIONS: tuple[tuple[str, str], ...] = (
     *((_MEASURED.get(dst, src), dst) for src, dst in CONNECTIONS),
 )
 RIG_RECORD: tuple[str, ...] = (
-    *RECORD, "plant.x3", "sensors.q1_m", "sensors.q2_m", "sensors.count1", "sensors.count2",
+    *RECORD, "plant.x3", "sensors.q1_m", "sensors.q2_m",
     "observer.omega1", "observer.omega2", "observer.x2", "observer.x3", "observer.d1", "observer.d2",
 )
 #: Wiring name -> (components, connections, recorded signals).

@@ -2,9 +2,11 @@
 
     python -m scenarios list
     python -m scenarios run NAME [--out DIR] [--stop-time T] [--step H] [--set COMP.PARAM=VALUE ...]
-                                 [--ordering {gauss-seidel,jacobi}] [--no-plot]
+                                 [--ordering {gauss-seidel,jacobi}] [--variant LABEL ...] [--no-plot]
     python -m scenarios build [MODEL ...]
     python -m scenarios libcosim NAME --out FILE.csv [--stop-time T] [--step H] [--set ...] [--record A,B]
+                                      [--variant LABEL]
+    python -m scenarios bars [--stop-time T] [--engine {master,libcosim}] [--ordering ...] [--set ...]
     python -m scenarios crosscheck --out DIR [--no-check]
     python -m scenarios sweep STUDY [--stop-time T] [--step H] [--set ...] [--ordering ...] [--workers N]
                                     [--scheduler tcp://HOST:PORT] [--out DIR] [--grid COMP.PARAM=START:STOP:COUNT ...]
@@ -137,10 +139,16 @@ def _run(args: argparse.Namespace) -> int:
     scenario = _scenario(args.name)
     out = Path(args.out or Path("out") / args.name)
     started = time.perf_counter()
+    unknown = set(args.variant or ()) - {label for label, _ in scenario.variants}
+    if unknown:
+        raise ValueError(f"{scenario.name} has no variant {', '.join(sorted(unknown))} "
+                         f"(have {', '.join(label for label, _ in scenario.variants)})")
     report = run_scenario(scenario, out, stop_time=args.stop_time, step=args.step, overrides=dict(args.set),
-                          plot=not args.no_plot, ordering=args.ordering)
+                          plot=not args.no_plot, ordering=args.ordering, variants=args.variant or None)
     print(f"{scenario.name}: {scenario.description}")
     print(report.table)
+    for bar in report.bars:
+        print(f"bar: {bar.line()}")
     for label, res in report.results.items():
         if res.stopped:
             print(f"note: {scenario.name}{' ' + label if label else ''} stopped early, {res.stopped}")
@@ -161,12 +169,30 @@ def _libcosim(args: argparse.Namespace) -> int:
     scenario = _scenario(args.name)
     if args.stop_time is not None:
         scenario = scenario.shortened(args.stop_time)
+    labels = [label for label, _ in scenario.variants]
+    label = args.variant if args.variant is not None else labels[0]
+    if label not in labels:
+        raise ValueError(f"{scenario.name} has no variant '{label}' (have {', '.join(labels)})")
+    scenario = scenario.variant(label)
     record = tuple(args.record.split(",")) if args.record else DEFAULT_RECORD
     result = run_libcosim(scenario, step=args.step, record=record,
-                          parameters=scenario.variant_parameters("", dict(args.set)))
+                          parameters=scenario.variant_parameters(label, dict(args.set)))
     write_csv(args.out, result)
     print(f"{args.out}: {len(result.time)} samples of {len(record)} signals, 0 to {result.time[-1]:g} s")
     return 0
+
+
+def _bars(args: argparse.Namespace) -> int:
+    from .report.rig import run_bars
+
+    started = time.perf_counter()
+    found, _metrics = run_bars(args.stop_time, args.engine, args.ordering, args.step, dict(args.set))
+    engine = "libcosim (Jacobi)" if args.engine == "libcosim" else f"the master, {args.ordering}"
+    print(f"rig bars, {args.stop_time or SCENARIOS['rig'].stop_time:g} s, in {engine}:")
+    for bar in found:
+        print(f"  {bar.line()}")
+    print(f"({time.perf_counter() - started:.1f} s)")
+    return 0 if all(b.holds for b in found) else 1
 
 
 def _crosscheck(args: argparse.Namespace) -> int:
@@ -234,6 +260,8 @@ def main(argv: list[str] | None = None) -> int:
     _run_options(p_run)
     p_run.add_argument("--out", help="output folder (default out/NAME)")
     _ordering_option(p_run)
+    p_run.add_argument("--variant", action="append", metavar="LABEL",
+                       help="run only this variant (repeatable; default: all)")
     p_run.add_argument("--no-plot", action="store_true", help="skip the figure")
     p_run.set_defaults(func=_run)
 
@@ -245,7 +273,18 @@ def main(argv: list[str] | None = None) -> int:
     _run_options(p_lc)
     p_lc.add_argument("--record", help="comma-separated signals (default: the Real and Integer ones)")
     p_lc.add_argument("--out", type=Path, required=True, help="CSV file to write")
+    p_lc.add_argument("--variant", metavar="LABEL", help="the variant to run (default: the first)")
     p_lc.set_defaults(func=_libcosim, step=1e-3)
+
+    p_bars = sub.add_parser("bars", help="run the rig's bars (issue 13) and print them; exit 1 if one fails")
+    p_bars.add_argument("--stop-time", type=positive, help="shortened runs [s] (the switch scales with it)")
+    p_bars.add_argument("--step", type=positive, default=1e-3, help="communication step [s] (default 1e-3)")
+    p_bars.add_argument("--engine", choices=("master", "libcosim"), default="master",
+                        help="the project's master (default) or libcosim (its Jacobi fixed-step algorithm)")
+    _ordering_option(p_bars)
+    p_bars.add_argument("--set", action="append", default=[], type=assignment, metavar="COMP.PARAM=VALUE",
+                        help="override a parameter of the variants that have the component (repeatable)")
+    p_bars.set_defaults(func=_bars)
 
     p_xc = sub.add_parser("crosscheck", help="export the FMUs in the FMI cross-check layout and check them")
     p_xc.add_argument("--out", type=Path, required=True, help="folder of the cross-check tree")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +13,7 @@ from .interop.ssp import export_ssp
 from .master import Master
 from .report.metrics import PhaseMetrics, as_dict, format_table, phase_metrics
 from .report.plots import plot_run
+from .report.rig import BAR_VARIANTS, Bar, bars, plot_rig
 from .results import RunResult, write_csv
 
 
@@ -27,6 +28,7 @@ class Report:
     ssp_files: list[Path]
     figure: Path | None
     table: str
+    bars: list[Bar] = field(default_factory=list)  # the rig's bars, when its variants ran
 
 
 def run_scenario(scenario: Scenario, out_dir: Path, stop_time: float | None = None, step: float | None = None,
@@ -64,5 +66,14 @@ def run_scenario(scenario: Scenario, out_dir: Path, stop_time: float | None = No
         {"scenario": scenario.name, "step": h, "ordering": ordering,
          "stopped": {k: r.stopped for k, r in results.items()},
          "metrics": [{"variant": v, **as_dict(m)} for v, m in metrics]}, indent=2) + "\n")
-    figure = plot_run(scenario, results, out_dir / f"{scenario.name}.png", truths) if plot else None
-    return Report(scenario, results, metrics, csv_files, ssp_files, figure, table)
+    figure = None
+    if plot:
+        if scenario.report == "rig":
+            figure = plot_rig(scenario, results, out_dir / f"{scenario.name}.png")
+        else:
+            figure = plot_run(scenario, results, out_dir / f"{scenario.name}.png", truths)
+    found = {v for v, _ in metrics}
+    rig_bars = bars(metrics) if scenario.report == "rig" and set(BAR_VARIANTS) <= found else []
+    if rig_bars:
+        (out_dir / f"{scenario.name}_bars.txt").write_text("\n".join(b.line() for b in rig_bars) + "\n")
+    return Report(scenario, results, metrics, csv_files, ssp_files, figure, table, rig_bars)

@@ -209,7 +209,7 @@ class Fuzzer:
                     options = dict(max_examples=self.examples, deadline=None, database=None, derandomize=True,
                                    suppress_health_check=list(HealthCheck))
                     self.run(given(st.integers(min_value=first, max_value=last))(settings(**options)(
-                        lambda v: self.accepted(inst, mode, var, v, constraint_ok=True))))
+                        lambda v, inst=inst, mode=mode: self.accepted(inst, mode, var, v, constraint_ok=True))))
                 if lo is not None:
                     self.refused(inst, mode, var, "Integer", lo - 1, "below min")
                 if hi is not None:

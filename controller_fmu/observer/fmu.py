@@ -27,7 +27,8 @@ _MODEL = {
 _NOISE = {
     "tacho_std": ("rad/s", "Std of the tachometer's noise per sample (used with tacho)"),
     "torque_psd": ("N2.m2.s", "Base process noise: one-sided density of a white torque on each mass, (N.m)^2/Hz"),
-    "drift_psd": ("N2.m2/s", "Base process noise: density of the rates of d1 and d2, (N.m/s)^2/Hz"),
+    "drift_psd": ("N2.m2/s", "Base process noise: density of the rate of d1 + d2 (moves the speed), (N.m/s)^2/Hz"),
+    "twist_drift_psd": ("N2.m2/s", "Base process noise: density of the rate of (d1 - d2)/2 (bends the shaft)"),
     "boost_torque_psd": ("N2.m2.s", "Torque noise density added while an innovation is outside the window"),
     "boost_drift_psd": ("N2.m2/s", "Drift noise density added while an innovation is outside the window"),
     "window": ("1", "Innovation window in encoder counts: beyond it the process noise is boosted"),

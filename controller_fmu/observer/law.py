@@ -72,7 +72,8 @@ class ObserverParameters:
     tacho: bool = False  # correct with the tachometer reading too
     tacho_std: float = rig.TACHO_STD  # rad/s, std of the tachometer's noise per sample
     torque_psd: float = 1.0e-18  # (N·m)²/Hz, base white torque noise on each mass
-    drift_psd: float = 1.0e-14  # (N·m/s)²/Hz, base random walk of d1 and d2
+    drift_psd: float = 1.0e-18  # (N·m/s)²/Hz, base random walk of d1 + d2 (split to accelerate both masses alike)
+    twist_drift_psd: float = 1.0e-18  # (N·m/s)²/Hz, base random walk of (d1 − d2)/2 (what bends the shaft)
     boost_torque_psd: float = 1.0e-8  # (N·m)²/Hz, added while an innovation is outside the window
     boost_drift_psd: float = 1.0e-6  # (N·m/s)²/Hz, added likewise
     window: float = 1.0  # counts: an innovation beyond ±window quanta boosts the process noise
@@ -86,6 +87,7 @@ LIMITS: dict[str, rules.Range | frozenset[int]] = {
     # noise levels: positive, and bounded so that the covariance stays far from overflow
     "tacho_std": rules.Range(0.0, 1e6, min_open=True),
     "torque_psd": rules.Range(0.0, 1e6, min_open=True), "drift_psd": rules.Range(0.0, 1e6, min_open=True),
+    "twist_drift_psd": rules.Range(0.0, 1e6, min_open=True),
     "boost_torque_psd": rules.Range(0.0, 1e6), "boost_drift_psd": rules.Range(0.0, 1e6),  # 0: a plain filter
     "window": rules.POSITIVE, "max_lag": rules.Range(0, MAX_HISTORY),
 }
@@ -143,14 +145,18 @@ def predict(x: Sequence[float], u_a: float, h: float, p: ObserverParameters) -> 
 def linear_model(p: ObserverParameters) -> tuple[np.ndarray, np.ndarray]:
     """A of the model linearized in contact (friction slope 0), and G, the inputs of the process noise.
 
-    The noise inputs are a torque on each mass and the rates of d1 and d2.
+    The noise inputs are a torque on each mass, the rate of the total unknown torque d1 + d2
+    (shared so that both masses accelerate alike: it moves the speed, not the twist) and the
+    rate of the unknown torque pair (d1 − d2)/2 that only bends the shaft.
     """
     a = np.zeros((N_STATES, N_STATES))
     a[Q1, W1] = a[Q2, W2] = 1.0
     a[W1, Q1], a[W1, Q2], a[W1, W1], a[W1, D1] = -p.C / p.J1, p.C / p.J1, -p.km * p.ke / (p.R * p.J1), -1.0 / p.J1
     a[W2, Q1], a[W2, Q2], a[W2, D2] = p.C / p.J2, -p.C / p.J2, -1.0 / p.J2
     g = np.zeros((N_STATES, 4))
-    g[W1, 0], g[W2, 1], g[D1, 2], g[D2, 3] = 1.0 / p.J1, 1.0 / p.J2, 1.0, 1.0
+    g[W1, 0], g[W2, 1] = 1.0 / p.J1, 1.0 / p.J2
+    g[D1, 2], g[D2, 2] = p.J1 / (p.J1 + p.J2), p.J2 / (p.J1 + p.J2)
+    g[D1, 3], g[D2, 3] = 1.0, -1.0
     return a, g
 
 
@@ -228,7 +234,7 @@ def dare_filter(phi: np.ndarray, h: np.ndarray, q: np.ndarray, r: np.ndarray, it
 def transition(p: ObserverParameters, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Φ, the base Q and the boost Q over ``t`` seconds (shared by instances with the same parameters)."""
     a, g = linear_model(p)
-    phi, q_base = discretize(a, g, np.array([p.torque_psd, p.torque_psd, p.drift_psd, p.drift_psd]), t)
+    phi, q_base = discretize(a, g, np.array([p.torque_psd, p.torque_psd, p.drift_psd, p.twist_drift_psd]), t)
     _, q_boost = discretize(a, g, np.array([p.boost_torque_psd, p.boost_torque_psd, p.boost_drift_psd,
                                             p.boost_drift_psd]), t)
     return phi, q_base, q_boost
