@@ -209,7 +209,7 @@ class Fuzzer:
                     options = dict(max_examples=self.examples, deadline=None, database=None, derandomize=True,
                                    suppress_health_check=list(HealthCheck))
                     self.run(given(st.integers(min_value=first, max_value=last))(settings(**options)(
-                        lambda v, inst=inst, mode=mode: self.accepted(inst, mode, var, v, constraint_ok=True))))
+                        self._acceptor(inst, mode, var))))
                 if lo is not None:
                     self.refused(inst, mode, var, "Integer", lo - 1, "below min")
                 if hi is not None:
@@ -217,6 +217,10 @@ class Fuzzer:
             elif kind == "Boolean":
                 for value in (True, False):
                     self.accepted(inst, mode, var, value, constraint_ok=False)
+
+    def _acceptor(self, inst: Instance, mode: str, var):
+        """A one-argument check that ``var = v`` is accepted (for hypothesis, which needs no defaults)."""
+        return lambda v: self.accepted(inst, mode, var, v, constraint_ok=True)
 
     def real(self, inst: Instance, mode: str, var) -> None:
         lo = float(var.min) if var.min is not None else None
