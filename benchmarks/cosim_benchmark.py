@@ -10,7 +10,8 @@ In one process, interleaved run by run, median of ``--runs``:
    one ``setReal``, one ``getReal`` and one ``doStep`` per FMU per step;
 2. **monolithic**: the same plain functions as the FMUs, stepped with the same zero-order-hold
    semantics, without FMI (:mod:`scenarios.monolithic`);
-3. **master**: ``paper`` through the project's master, every step recorded;
+3. **master**: ``paper`` through the project's master, every step recorded (and, for the µs per
+   doStep, the ``rig`` scenario's ``paper-4096``: the same loop through Sensors and DriveObserver);
 4. **ClosedLoop.fmu** through ``fmpy.simulate_fmu`` (in a child process: the container embeds
    the same FMUs), timed inside the child;
 5. **libcosim**: ``paper``'s SSP, and ClosedLoop.fmu alone, in libcosim (child processes,
@@ -222,6 +223,15 @@ def main() -> None:
     m.close()
     print("\n  µs per doStep, through the master: " + ", ".join(
         f"{k} {v / steps * 1e6:.1f}" for k, v in r.extra["doStep_s"].items()))
+    # the rig: the same loop on the encoders, through the Sensors and DriveObserver FMUs
+    rig = SCENARIOS["rig"].shortened(stop).variant("paper-4096")
+    m = Master(rig.components, list(rig.connections), rig.variant_parameters())
+    started = time.perf_counter()
+    r = m.run(rig.stop_time, H, record=list(rig.record), time_steps=True)
+    wall = time.perf_counter() - started
+    m.close()
+    print(f"  rig (paper-4096, 7 FMUs) through the master: {wall:.2f} s, RTF {stop / wall:.1f}; µs per doStep: "
+          + ", ".join(f"{k} {v / steps * 1e6:.1f}" for k, v in r.extra["doStep_s"].items()))
 
     rss = [child("master", str(stop * f))[1] for f in (0.25, 0.5, 1.0)]
     print(f"  peak RSS of a master run recording every step: {stop * 0.25:g} s {rss[0] / 1024:.0f} MB, "

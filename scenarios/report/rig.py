@@ -128,13 +128,16 @@ def plot_rig(scenario: Scenario, results: dict[str, RunResult], path: Path) -> P
             color, lw = _STYLE.get(sensors, (None, 0.8))
             label = "exact state" if sensors == "exact" else f"{sensors} lines"
             t, err = res.time, res.data["plant.omega2"] - res.data["ref.y_d"]
-            ax_all.plot(t, err, color=color, lw=lw, label=label)
+            if ref == "paper":  # constant speed: the error over its orders of magnitude
+                ax_all.semilogy(t, np.maximum(np.abs(err), 1e-13), color=color, lw=lw, label=label)
+            else:
+                ax_all.plot(t, err, color=color, lw=lw, label=label)
             for ax, phase in ((ax_pid, scenario.phases[0]), (ax_abc, scenario.phases[-1])):
                 window = _window(t, phase)
                 deviation = err[window] - (np.mean(err[window]) if ref == "paper" else 0.0)
                 ax.plot(t[window], deviation, color=color, lw=lw, label=label)
             ax_u.plot(t, res.data["switch.u"], color=color, lw=lw, label=label)
-        ax_all.set_title(f"{ref}: load speed error ω2 − y_d", fontsize=10)
+        ax_all.set_title(f"{ref}: load speed error {'|ω2 − y_d|' if ref == 'paper' else 'ω2 − y_d'}", fontsize=10)
         what = "ω2 about its mean (the p-p window)" if ref == "paper" else "ω2 − y_d"
         ax_pid.set_title(f"{ref}: the PID's last seconds (its Fig. 3 phase), {what}", fontsize=10)
         ax_abc.set_title(f"{ref}: the backstepping's last seconds, {what}", fontsize=10)
