@@ -288,6 +288,12 @@ def initial_state(p: ObserverParameters, q1_m: float, q2_m: float, omega1: float
     return ObserverState(x, (), -math.inf, cov, False, (0.0,) * (3 if p.tacho else 2))
 
 
+@lru_cache(maxsize=32)
+def _measurement(p: ObserverParameters) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[float, float]]:
+    """H, R, the identity and the quanta (per parameter set; never changed in place)."""
+    return measurement_matrix(p), measurement_variance(p), np.eye(N_STATES), quanta(p)
+
+
 def correct(x: Sequence[float], prior: np.ndarray, y: Sequence[float],
             p: ObserverParameters) -> tuple[tuple[float, ...], np.ndarray, tuple[float, ...], bool]:
     """Kalman correction of ``x`` (prior covariance ``prior``) with ``y`` = (q1_m, q2_m[, ω1_m]).
@@ -295,14 +301,13 @@ def correct(x: Sequence[float], prior: np.ndarray, y: Sequence[float],
     Returns the corrected estimate, its covariance (Joseph form), the innovation and whether it
     left the window.
     """
-    hm, r = measurement_matrix(p), measurement_variance(p)
+    hm, r, eye, (d1, d2) = _measurement(p)
     innov = np.array([y[0] - x[Q1], y[1] - x[Q2]] + ([y[2] - x[W1]] if p.tacho else []))
-    s = hm @ prior @ hm.T + r
-    k = prior @ hm.T @ np.linalg.inv(s)
+    ph = prior @ hm.T
+    k = ph @ np.linalg.inv(hm @ ph + r)
     corrected = np.asarray(x, dtype=float) + k @ innov
-    i_kh = np.eye(N_STATES) - k @ hm
+    i_kh = eye - k @ hm
     post = i_kh @ prior @ i_kh.T + k @ r @ k.T
-    d1, d2 = quanta(p)
     outside = abs(innov[0]) > p.window * d1 or abs(innov[1]) > p.window * d2
     return tuple(corrected.tolist()), 0.5 * (post + post.T), tuple(innov.tolist()), outside
 
