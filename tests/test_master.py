@@ -128,3 +128,18 @@ def test_ssp_export_is_valid_and_complete(fmus, tmp_path):
         ref_ssv = z.read("resources/ref.ssv").decode()
     assert {f"resources/{m}.fmu" for m in scenario.components.values()} <= names
     assert 'name="M_step"' in ref_ssv and 'value="0.03"' in ref_ssv
+
+
+def test_a_variant_has_its_own_wiring():
+    from scenarios.catalog import COMPONENTS, CONNECTIONS
+
+    rig = SCENARIOS["rig"]
+    exact = rig.variant("tracking-exact")
+    assert exact.components == COMPONENTS and exact.connections == CONNECTIONS and exact.variants[0][0] == (
+        "tracking-exact")
+    measured = dict((dst, src) for src, dst in rig.variant("paper-1024").connections)
+    for dst in ("pid.omega1", "pid.omega2", "abc.omega2", "abc.x2", "abc.x3"):
+        assert measured[dst].startswith("observer."), dst
+    assert measured["sensors.q1"] == "plant.q1" and measured["observer.u_a"] == "switch.u"
+    params = rig.variant("paper-1024").variant_parameters()  # its first (only) variant
+    assert params["sensors.cpr1"] == params["observer.cpr2"] == 1024 and params["ref.y0"] == 10.0

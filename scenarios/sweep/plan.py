@@ -139,12 +139,14 @@ def plan(study: Study, stop_time: float | None = None, step: float | None = None
         for scenario in scenarios:
             h = step or scenario.step
             for label, _ in scenario.variants:
-                params = scenario.variant_parameters(label, {**overrides, **values})
+                one = scenario.variant(label)  # with its wiring; the values apply where the component is
+                params = one.variant_parameters(label, {k: v for k, v in {**overrides, **values}.items()
+                                                        if k.split(".", 1)[0] in one.components})
                 seed = study.seed if sample is not None else None
                 rid = run_id(scenario.name, label, scenario.stop_time, h, ordering, params, seed)
                 if rid in seen:  # e.g. a grid axis of one value twice: the same run once
                     continue
                 seen.add(rid)
-                runs.append(RunSpec(rid, study.name, scenario, label, dict(values), params, h, ordering,
+                runs.append(RunSpec(rid, study.name, one, label, dict(values), params, h, ordering,
                                     seed, sample))
     return runs
