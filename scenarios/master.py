@@ -35,6 +35,7 @@ algebraic loop and is refused. Errors carry the FMU's own log lines.
 from __future__ import annotations
 
 import ctypes
+import gc
 import hashlib
 import math
 import shutil
@@ -85,6 +86,7 @@ class Component:
     feedthrough: dict[str, set[str]]  # output -> inputs it reads directly
     log: deque  # the FMU's last log lines (status, text)
     c: Any = None  # the fmi2Component while instantiated
+    raw: Any = None  # the FMU's library as a ctypes.PyDLL, for the per-step calls (Master._raw)
 
 
 def extracted(path: Path, into: Path = EXTRACT_DIR) -> str:
@@ -265,6 +267,20 @@ class Master:
         f.argtypes, f.restype = argtypes, ctypes.c_int
         return f
 
+    def _raw(self, comp: Component, name: str) -> Callable[..., int]:
+        """``name`` of the FMU's library for the per-step calls: no argument conversion, GIL held.
+
+        Without ``argtypes`` ctypes converts nothing (about 0.4 µs per call less), so the callers
+        pass ctypes objects of the exact C types (``c_void_p``, arrays, ``c_size_t``). Through a
+        ``PyDLL`` the GIL is not released around the call: the FMUs are Python FMUs, which take
+        it again at once (pythonfmu's PyGILState_Ensure), and the master runs in one thread.
+        """
+        if comp.raw is None:
+            comp.raw = ctypes.PyDLL(comp.fmu.dll._name, handle=comp.fmu.dll._handle)
+        f = getattr(comp.raw, name)
+        f.restype = ctypes.c_int
+        return f
+
     def _batch(self, comp: Component, names: list[str], setter: bool) -> list[tuple]:
         """Per variable type: (function, vrs array, count, value array, positions in ``names``)."""
         groups: dict[str, list[int]] = defaultdict(list)
@@ -376,7 +392,7 @@ class Master:
             for _f, _vrs, _n, buf, idx, _s in batches:
                 for j, k in enumerate(idx):
                     cell[(comp.name, names[k])] = (buf, j)
-            return ("get", comp, [(f, vrs, n, buf, f"fmi2Get{s} {[names[k] for k in idx]}", [])
+            return ("get", comp, [(f, vrs, n, buf, f"fmi2Get{s} {[names[k] for k in idx]}", [], None)
                                   for f, vrs, n, buf, idx, s in batches])
 
         def setter(comp: Component, names: list[str]) -> tuple:
@@ -390,7 +406,10 @@ class Master:
                     if self.delays.get(dst, 0):
                         ring = rings[dst] = deque(maxlen=self.delays[dst] + 1)
                     copies.append((j, src_buf, src_i, ring))
-                parts.append((f, vrs, n, buf, f"fmi2Set{s} {[names[k] for k in idx]}", copies))
+                # A Boolean or Integer input (enable, active) rarely changes: it is set only when
+                # its value does, the last value sent kept in ``sent`` (None: never sent).
+                sent = [None] if s != "Real" and not any(c[3] for c in copies) else None
+                parts.append((f, vrs, n, buf, f"fmi2Set{s} {[names[k] for k in idx]}", copies, sent))
             return ("set", comp, parts)
 
         # Recorded signals ride on the plan's reads where their value there is final for t_k.
@@ -459,15 +478,23 @@ class Master:
         stopped = None
         row = 0
         check_every = 256  # rows checked for divergence at once
+        # No cyclic garbage collection during the steps: they make no reference cycles (what the
+        # instantiation leaves is collected after), and the collector's passes over the heap of
+        # Python, numpy and fmpy cost about 7 % of a step. Restored at the end of the loop.
+        collecting = gc.isenabled()
+        gc.disable()
+        pending: list[tuple] = []  # recorded rows not yet in ``rows``
         try:
             for k in range(n_steps + 1):
                 t = (k * step_ns) / 1e9 if ns_grid else k * step
                 evaluate_now()
                 if k % stride == 0 or k == n_steps:
                     times[row] = t
-                    rows[row] = read_record()
+                    pending.append(read_record())
                     row += 1
                     if row % check_every == 0:
+                        rows[row - check_every:row] = pending  # converted by numpy at once: cheaper than by row
+                        pending.clear()
                         stopped, row = self._diverged(times, rows, row, check_every, record, limit)
                         if stopped:
                             break
@@ -477,6 +504,11 @@ class Master:
                 do_steps(t, ((k + 1) * step_ns) / 1e9 - t if ns_grid else step)
         except MasterError as exc:  # an FMU refused: the run ends here, with what it recorded
             stopped = str(exc)
+        finally:
+            if collecting:
+                gc.enable()
+        if pending:
+            rows[row - len(pending):row] = pending
         diverged, row = self._diverged(times, rows, row, row % check_every or check_every, record, limit)
         extra = {"doStep_s": dict(zip(comps, step_times, strict=True))} if time_steps else {}
         return RunResult(times[:row].copy(), {r: rows[:row, i].copy() for i, r in enumerate(record)},
@@ -495,11 +527,29 @@ class Master:
                 env[names[id(obj)]] = obj
             return names[id(obj)]
 
+        # The calls go through Master._raw: every argument a ctypes object of its C type.
+        handles = {comp.name: ctypes.c_void_p(comp.c) for _kind, comp, _parts in ops}
+        raw: dict[tuple[str, str], Callable[..., int]] = {}
         lines = []
         for _kind, comp, parts in ops:
-            c, k = name(comp.c, "c"), name(comp, "comp")
-            for f, vrs, n, buf, what, copies in parts:
+            c, k = name(handles[comp.name], "c"), name(comp, "comp")
+            for f, vrs, n, buf, what, copies, sent in parts:
                 b = name(buf, "b")
+                key = (comp.name, f.__name__)
+                if key not in raw:
+                    raw[key] = self._raw(comp, f.__name__)
+                count = name(ctypes.c_size_t(n), "n")
+                call = (f"if {name(raw[key], 'f')}({c}, {name(vrs, 'v')}, {count}, {b}) > W: "
+                        f"raise fail({k}, {what!r})")
+                if sent is not None:  # only when a value changed
+                    values = ", ".join(f"{name(src_buf, 'b')}[{src_i}]" for _j, src_buf, src_i, _r in copies)
+                    last = name(sent, "s")
+                    lines.append(f"    new = ({values},)")
+                    lines.append(f"    if new != {last}[0]:")
+                    lines += [f"        {b}[{j}] = new[{m}]" for m, (j, _sb, _si, _r) in enumerate(copies)]
+                    lines.append(f"        {call}")
+                    lines.append(f"        {last}[0] = new")
+                    continue
                 for j, src_buf, src_i, ring in copies:
                     src = name(src_buf, "b")
                     if ring is None:
@@ -507,16 +557,15 @@ class Master:
                     else:
                         r = name(ring, "r")
                         lines.append(f"    {r}.append({src}[{src_i}]); {b}[{j}] = {r}[0]")
-                lines.append(f"    if {name(f, 'f')}({c}, {name(vrs, 'v')}, {n}, {b}) > W: "
-                             f"raise fail({k}, {what!r})")
+                lines.append(f"    {call}")
         return self._function_of(env, lines or ["    pass"], "")
 
     def _compile_steps(self, totals: list[float] | None) -> Callable[[float, float], None]:
         env: dict[str, Any] = {"fail": self._failure, "W": _WARNING, "clock": time.perf_counter, "acc": totals}
         lines = []
         for i, comp in enumerate(self.components.values()):
-            env[f"d{i}"] = self._function(comp, "fmi2DoStep",
-                                          [fmi2Component, ctypes.c_double, ctypes.c_double, ctypes.c_int])
+            env[f"d{i}"] = f = self._raw(comp, "fmi2DoStep")
+            f.argtypes = [fmi2Component, ctypes.c_double, ctypes.c_double, ctypes.c_int]  # floats need them
             env[f"c{i}"], env[f"comp{i}"] = comp.c, comp
             call = f"d{i}(c{i}, t, h, 1)"
             if totals is not None:  # timed: how long each component's steps take

@@ -27,7 +27,7 @@ _GAINS = {
     "c2": ("1/s", "Step-2 gain c2"),
     "c3": ("1/s", "Step-3 gain c3"),
     "gamma": ("1", "Adaptation gain gamma of theta1_hat"),
-    "beta": ("1", "Adaptation gain beta of theta2_hat"),
+    "beta": ("1/s4", "Adaptation gain beta of theta2_hat"),
     "a": ("1/rad", "Smoothing a of the dead zone in the design model"),
     "b": ("s/rad", "Smoothing b of the friction in the design model"),
     "theta1_max": ("rad", "Projection bound of theta1_hat; a*theta1_max < 1"),
@@ -99,10 +99,14 @@ class BacksteppingController(DriveSlave):
         self.add("u_a", causality="output", unit="V",
                  description="Command u_a, limited to +-u_max, computed at the last doStep for now [V]",
                  depends_on=(), initial_depends_on=inputs, getter=lambda: self.state.outputs[0])
+        # What each error reads: z1 = x1 - y_d, z2 = x2 - alpha1(x1, x2, y_d, dy_d),
+        # z3 = x3 - alpha2(x1, x2, y_d, dy_d, d2y_d); d3y_d enters u only.
+        reads = {"z1": ("omega2", "y_d"), "z2": ("omega2", "x2", "y_d", "dy_d"),
+                 "z3": ("omega2", "x2", "x3", "y_d", "dy_d", "d2y_d")}
         for name, unit, index in (("z1", "rad/s", 1), ("z2", "rad", 2), ("z3", "rad/s", 3)):
             self.add(name, causality="output", unit=unit, description=f"Backstepping error {name} [{unit}]",
-                     depends_on=inputs, getter=lambda i=index: float(self._evaluate()[i]))
-        self.add("V", causality="output", unit="1", depends_on=inputs, getter=self._lyapunov,
+                     depends_on=reads[name], getter=lambda i=index: float(self._evaluate()[i]))
+        self.add("V", causality="output", unit="1", depends_on=reads["z3"], getter=self._lyapunov,
                  description="Lyapunov function z1^2/(2a1) + z2^2/2 + z3^2/2 + xi1^2/(2gamma) + xi2^2/(2beta), "
                              "mixed units, xi from theta1_true and theta2_true")
         self.add("theta1_hat", causality="output", unit="rad", description="Estimate of theta1 = delta [rad]",
@@ -112,12 +116,13 @@ class BacksteppingController(DriveSlave):
 
     def law(self) -> BacksteppingLaw:
         """The controller as currently parameterized."""
-        def make() -> BacksteppingLaw:
+        law = self.__dict__.get("_cache_law")  # read several times per step: no closure on the way
+        if law is None:
             coeffs = bs.KnownCoefficients.from_plant(**{k: getattr(self, k) for k in _PLANT})
             gains = self.parameters_as(bs.BacksteppingGains, "_cache_gains")
-            return BacksteppingLaw(coeffs, gains, self.variant, self.paper_reading, self.u_max, self.loop_delay,
-                                   self.adapt_min_speed)
-        return self.cached("_cache_law", make)
+            law = self.__dict__["_cache_law"] = BacksteppingLaw(
+                coeffs, gains, self.variant, self.paper_reading, self.u_max, self.loop_delay, self.adapt_min_speed)
+        return law
 
     def _x(self) -> tuple[float, float, float]:
         return self.omega2, self.x2, self.x3
@@ -126,8 +131,11 @@ class BacksteppingController(DriveSlave):
         return Reference(self.y_d, self.dy_d, self.d2y_d, self.d3y_d)
 
     def _evaluate(self) -> bs.ControlOutput:
-        # One evaluation serves all outputs read for the same inputs and estimates.
-        return self.now("eval", lambda: self.law().evaluate(self._x(), self.state.theta, self._ref()))
+        # One evaluation serves all outputs read for the same inputs and estimates (self.now, inlined).
+        out = self._now.get("eval")
+        if out is None:
+            out = self._now["eval"] = self.law().evaluate(self._x(), self.state.theta, self._ref())
+        return out
 
     def _lyapunov(self) -> float:
         law = self.law()

@@ -10,7 +10,7 @@ Nonlinearity"::
 
 with x1 = ω2 [rad/s] (load speed), x2 = q1 - q2 [rad] (shaft twist),
 x3 = ω1 - ω2 [rad/s], u = u_a [V]; θ1 = δ [rad] (half backlash width) and
-θ2 = α/J2 [1/s²] (Coulomb friction over load inertia) are unknown.
+θ2 = α/J2 [rad/s²] (Coulomb friction over load inertia) are unknown.
 
 Two laws are provided:
 
@@ -134,7 +134,7 @@ class BacksteppingGains:
     gamma : float
         Adaptation gain for θ̂1 (backlash half-width) [-].
     beta : float
-        Adaptation gain for θ̂2 (friction/J2) [1/(rad s⁴)].
+        Adaptation gain for θ̂2 (friction/J2) [1/s⁴].
     a : float
         Slope of the backlash smoothing tanh(a x2) [1/rad].
     b : float
@@ -181,7 +181,7 @@ class ControlOutput(NamedTuple):
     dtheta1 : float
         Adaptation law dθ̂1/dt before projection [rad/s].
     dtheta2 : float
-        Adaptation law dθ̂2/dt before projection [1/s³].
+        Adaptation law dθ̂2/dt before projection [rad/s³].
     """
 
     u: float
@@ -266,8 +266,7 @@ def corrected_law(
 
     The last term is <= 0 for κ in [0, 1] and θ2 >= 0 (tanh increases and x1 − v = κ z1),
     so V' <= −Σ ci zi²; κ = 0 gives V' = −Σ ci zi² exactly. The partial derivatives of α2
-    are evaluated analytically by forward-mode chain rule through the intermediate
-    quantities (``dalpha2``).
+    are evaluated analytically by the chain rule through the intermediate quantities.
 
     Parameters
     ----------
@@ -281,7 +280,7 @@ def corrected_law(
         Estimate of θ1 = δ [rad]; must satisfy 1 - a θ̂1 > 0 (keep it in
         [0, theta1_max] with :func:`project_theta1`).
     theta2_hat : float
-        Estimate of θ2 = α/J2 [1/s²].
+        Estimate of θ2 = α/J2 [rad/s²].
     yd, dyd, d2yd, d3yd : float
         Reference load speed [rad/s] and its first three time derivatives
         [rad/s², rad/s³, rad/s⁴].
@@ -340,34 +339,45 @@ def corrected_law(
     alpha2 = n2 / d
     z3 = x3 - alpha2
 
-    def dalpha2(dx1: float, dx2: float, dt1: float, dt2: float, dy: float, ddy: float) -> float:
-        # Forward-mode chain rule: the partial of α2 = n2/D along one seed direction
-        # (x1, x2, θ̂1, θ̂2, yd, ẏd), through its ingredients.
-        dta = a * sa * dx2
-        dsa = -2.0 * ta * dta
-        dtb = b * sb * dx1
-        dz1 = dx1 - dy
-        dtp = b * sp * (dx1 - kappa * dz1)
-        dsp = -2.0 * tp * dtp
-        dal1x1 = k1 * b * (dt2 * sp + th2 * dsp) / a1
-        dal1yd = kappa * b * (dt2 * sp + th2 * dsp) / a1
-        dz2 = dx2 - (-c1 * dz1 + dt1 * ta + th1 * dta + (dt2 * tp + th2 * dtp) / a1 + ddy / a1)
-        dd = -a * (dt1 * sa + th1 * dsa)
-        df1 = a1 * (dx2 - dt1 * ta - th1 * dta) - dt2 * tb - th2 * dtb
-        dg = dz2 * al1_x1 + z2 * dal1x1
-        dtau21 = dta * (a1 * g - z1) + ta * (a1 * dg - dz1)
-        dtau22 = dtb * g + tb * dg - (dz1 * tp + z1 * dtp) / a1
-        dn2 = (-c2 * dz2 - dz1 + dal1x1 * f1 + al1_x1 * df1
-               + gam * (dta * tau21 + ta * dtau21) + bet * (dtp * tau22 + tp * dtau22) / a1
-               + dal1yd * dyd + al1_yd * ddy)
-        return (dn2 - alpha2 * dd) / d
-
-    al2_x1 = dalpha2(1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    al2_x2 = dalpha2(0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
-    al2_t1 = dalpha2(0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
-    al2_t2 = dalpha2(0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
-    al2_yd = dalpha2(0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
-    al2_dyd = dalpha2(0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    # Partials of α2 = n2/D by the chain rule through its ingredients, one per variable (a
+    # forward-mode pass with the zero terms of that seed left out). A change dg of
+    # g = z2 ∂α1/∂x1 enters n2 through Γ dτ2 as K·dg:
+    K = gam * a1 * ta * ta + bet * tp * tb / a1
+    # ∂/∂x1
+    dtb = b * sb
+    dtp = k1 * b * sp
+    dsp = -2.0 * tp * dtp
+    dal1x1 = k1 * b * th2 * dsp / a1
+    dz2 = c1 - th2 * dtp / a1
+    dg = dz2 * al1_x1 + z2 * dal1x1
+    al2_x1 = (-c2 * dz2 - 1.0 + dal1x1 * f1 - al1_x1 * th2 * dtb + dg * K - gam * ta * ta
+              + bet * (dtp * tau22 + tp * (dtb * g - (tp + z1 * dtp) / a1)) / a1
+              + kappa * b * th2 * dsp / a1 * dyd) / d
+    # ∂/∂x2
+    dta = a * sa
+    dz2 = 1.0 - th1 * dta
+    dg = dz2 * al1_x1
+    al2_x2 = (-c2 * dz2 + al1_x1 * a1 * dz2 + gam * dta * (tau21 + ta * (a1 * g - z1)) + dg * K
+              - alpha2 * 2.0 * a * th1 * ta * dta) / d
+    # ∂/∂θ̂1
+    dg = -ta * al1_x1
+    al2_t1 = (c2 * ta - al1_x1 * a1 * ta + dg * K + alpha2 * a * sa) / d
+    # ∂/∂θ̂2
+    dal1x1 = k1 * b * sp / a1
+    dz2 = -tp / a1
+    dg = dz2 * al1_x1 + z2 * dal1x1
+    al2_t2 = (-c2 * dz2 + dal1x1 * f1 - al1_x1 * tb + dg * K + kappa * b * sp / a1 * dyd) / d
+    # ∂/∂yd
+    dtp = kappa * b * sp
+    dsp = -2.0 * tp * dtp
+    dal1x1 = k1 * b * th2 * dsp / a1
+    dz2 = -(c1 + th2 * dtp / a1)
+    dg = dz2 * al1_x1 + z2 * dal1x1
+    al2_yd = (-c2 * dz2 + 1.0 + dal1x1 * f1 + dg * K + gam * ta * ta
+              + bet * (dtp * tau22 + tp * (tp - z1 * dtp) / a1) / a1 + kappa * b * th2 * dsp / a1 * dyd) / d
+    # ∂/∂ẏd
+    dz2 = -1.0 / a1
+    al2_dyd = (-c2 * dz2 + dz2 * al1_x1 * K + al1_yd) / d
     al2_d2yd = 1.0 / (a1 * d)
 
     # Step 3: θ re-enters through ∂α2/∂x1·x1', hence the α2_x1 terms in w3.
@@ -400,7 +410,7 @@ def design_model_rhs(x: tuple[float, float, float], theta_hat: tuple[float, floa
     x : tuple of float
         (x1 [rad/s], x2 [rad], x3 [rad/s]).
     theta_hat : tuple of float
-        (θ̂1 [rad], θ̂2 [1/s²]).
+        (θ̂1 [rad], θ̂2 [rad/s²]).
     u : float
         Command u_a [V] (already limited).
     coeffs : KnownCoefficients
@@ -422,19 +432,35 @@ def predict_state(x: tuple[float, float, float], theta_hat: tuple[float, float],
                   h: float, coeffs: KnownCoefficients, gains: BacksteppingGains) -> tuple[float, float, float]:
     """State of the design model (10) after ``len(commands)`` steps of ``h`` [s], θ̂ held.
 
-    One classical RK4 step per command [V], each held over its step, oldest first.
-    Returns (x1 [rad/s], x2 [rad], x3 [rad/s]).
+    One classical RK4 step of :func:`design_model_rhs` per command [V], each held over its
+    step, oldest first (written out: it runs at every doStep). Returns (x1 [rad/s], x2 [rad],
+    x3 [rad/s]).
     """
+    a1, a2, a3, a4 = coeffs.a1, coeffs.a2, coeffs.a3, coeffs.a4
+    a, b = gains.a, gains.b
+    t1, t2 = theta_hat
+    th = math.tanh
     x1, x2, x3 = x
-    f = design_model_rhs
+    half = 0.5 * h
     for u in commands:
-        k1 = f((x1, x2, x3), theta_hat, u, coeffs, gains)
-        k2 = f((x1 + 0.5 * h * k1[0], x2 + 0.5 * h * k1[1], x3 + 0.5 * h * k1[2]), theta_hat, u, coeffs, gains)
-        k3 = f((x1 + 0.5 * h * k2[0], x2 + 0.5 * h * k2[1], x3 + 0.5 * h * k2[2]), theta_hat, u, coeffs, gains)
-        k4 = f((x1 + h * k3[0], x2 + h * k3[1], x3 + h * k3[2]), theta_hat, u, coeffs, gains)
-        x1 += h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-        x2 += h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-        x3 += h / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        s = x2 - t1 * th(a * x2)
+        f = t2 * th(b * x1)
+        k11, k12, k13 = a1 * s - f, x3, a2 * s + f + a4 * u - a3 * (x1 + x3)
+        y1, y2, y3 = x1 + half * k11, x2 + half * k12, x3 + half * k13
+        s = y2 - t1 * th(a * y2)
+        f = t2 * th(b * y1)
+        k21, k22, k23 = a1 * s - f, y3, a2 * s + f + a4 * u - a3 * (y1 + y3)
+        y1, y2, y3 = x1 + half * k21, x2 + half * k22, x3 + half * k23
+        s = y2 - t1 * th(a * y2)
+        f = t2 * th(b * y1)
+        k31, k32, k33 = a1 * s - f, y3, a2 * s + f + a4 * u - a3 * (y1 + y3)
+        y1, y2, y3 = x1 + h * k31, x2 + h * k32, x3 + h * k33
+        s = y2 - t1 * th(a * y2)
+        f = t2 * th(b * y1)
+        k41, k42, k43 = a1 * s - f, y3, a2 * s + f + a4 * u - a3 * (y1 + y3)
+        x1 += h / 6.0 * (k11 + 2.0 * k21 + 2.0 * k31 + k41)
+        x2 += h / 6.0 * (k12 + 2.0 * k22 + 2.0 * k32 + k42)
+        x3 += h / 6.0 * (k13 + 2.0 * k23 + 2.0 * k33 + k43)
     return x1, x2, x3
 
 
@@ -475,7 +501,7 @@ def paper_law(
     x1, x2, x3 : float
         States [rad/s, rad, rad/s].
     theta1_hat, theta2_hat : float
-        Estimates of θ1 [rad] and θ2 [1/s²].
+        Estimates of θ1 [rad] and θ2 [rad/s²].
     yd : float
         Constant speed reference [rad/s].
     coeffs : KnownCoefficients
@@ -555,7 +581,7 @@ def lyapunov(
     z1, z2, z3 : float
         Backstepping errors [rad/s, rad, rad/s].
     xi1, xi2 : float
-        Parameter errors ξi = θi - θ̂i [rad, 1/s²]; needs the true θ, so this is
+        Parameter errors ξi = θi - θ̂i [rad, rad/s²]; needs the true θ, so this is
         for analysis and tests, not for the controller.
     coeffs : KnownCoefficients
     gains : BacksteppingGains
@@ -635,14 +661,14 @@ def project_theta2(theta2_hat: float, dtheta2: float) -> float:
     Parameters
     ----------
     theta2_hat : float
-        Current estimate of α/J2 [1/s²].
+        Current estimate of α/J2 [rad/s²].
     dtheta2 : float
-        Unprojected rate [1/s³].
+        Unprojected rate [rad/s³].
 
     Returns
     -------
     float
-        Projected rate [1/s³].
+        Projected rate [rad/s³].
     """
     return project_rate(theta2_hat, dtheta2, 0.0, math.inf)
 
@@ -682,7 +708,7 @@ def adaptation_rates(
     out : ControlOutput
         Output of :func:`corrected_law` (or :func:`paper_law`).
     theta1_hat, theta2_hat : float
-        Current estimates [rad, 1/s²].
+        Current estimates [rad, rad/s²].
     gains : BacksteppingGains
     u_max : float
         Command limit [V].
@@ -690,7 +716,7 @@ def adaptation_rates(
     Returns
     -------
     tuple of float
-        (dθ̂1/dt [rad/s], dθ̂2/dt [1/s³]).
+        (dθ̂1/dt [rad/s], dθ̂2/dt [rad/s³]).
     """
     if abs(out.u) > u_max:
         return 0.0, 0.0

@@ -85,7 +85,7 @@ class SampledState(NamedTuple):
     Attributes
     ----------
     theta : tuple of float
-        Estimates (θ̂1 [rad], θ̂2 [1/s²]).
+        Estimates (θ̂1 [rad], θ̂2 [rad/s²]).
     outputs : tuple of float
         The presented commands u_a [V], newest first: ``outputs[0]`` is u_a now.
     applied : tuple of float
@@ -179,7 +179,7 @@ class BacksteppingLaw:
 
         ``out`` is the law at (x, θ̂, ref) when the caller has it already. With the default
         (slow) adaptation gains Euler differs from classical RK4 over the step by < 1e-6 rad in
-        θ̂1 and < 0.02 1/s² in θ̂2 over a 20 s tracking run (< 2e-4 V in u).
+        θ̂1 and < 0.02 rad/s² in θ̂2 over a 20 s tracking run (< 2e-4 V in u).
         """
         r1, r2 = self.rates(x, theta, out or self.evaluate(x, theta, ref))
         t1, t2 = theta[0] + h * r1, theta[1] + h * r2
@@ -243,9 +243,10 @@ class BacksteppingLaw:
         applied = (float(u_applied),) + st.applied[:-1]
         lag, known = st.lag, st.lag_known
         if enable:
-            hits = [i for i in range(MAX_LAG + 1) if st.outputs[i] == u_applied]
-            if len(hits) == 1:
-                lag, known = hits[0], True
+            recent = st.outputs[:MAX_LAG + 1]
+            # tuple.count and index match by identity or ==: the same as == for all but NaN
+            if u_applied == u_applied and recent.count(u_applied) == 1:
+                lag, known = recent.index(u_applied), True
             theta = self.advance(x, st.theta, ref, h, out)
         elif track:
             theta = self.tracked_estimates(x, st.theta, ref, u_applied)
