@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +13,7 @@ from .interop.ssp import export_ssp
 from .master import Master
 from .report.metrics import PhaseMetrics, as_dict, format_table, phase_metrics
 from .report.plots import plot_run
+from .report.rig import BAR_VARIANTS, Bar, bars, plot_rig
 from .results import RunResult, write_csv
 
 
@@ -27,12 +28,13 @@ class Report:
     ssp_files: list[Path]
     figure: Path | None
     table: str
+    bars: list[Bar] = field(default_factory=list)  # the rig's bars, when its variants ran
 
 
 def run_scenario(scenario: Scenario, out_dir: Path, stop_time: float | None = None, step: float | None = None,
                  overrides: dict[str, Any] | None = None, plot: bool = True, ordering: str = "gauss-seidel",
-                 output_interval: float | None = None) -> Report:
-    """Simulate every variant of ``scenario`` and write its outputs into ``out_dir``."""
+                 output_interval: float | None = None, variants: list[str] | None = None) -> Report:
+    """Simulate every variant of ``scenario`` (or those in ``variants``) and write its outputs into ``out_dir``."""
     if build.missing_fmus():
         build.build_all()
     if stop_time is not None:
@@ -44,14 +46,19 @@ def run_scenario(scenario: Scenario, out_dir: Path, stop_time: float | None = No
     ssp_files: list[Path] = []
     truths = {}
     for label, _ in scenario.variants:
-        params = scenario.variant_parameters(label, overrides)
+        if variants is not None and label not in variants:
+            continue
+        one = scenario.variant(label)  # with its wiring
+        # an override applies to the variants that have its component
+        params = one.variant_parameters(label, {k: v for k, v in (overrides or {}).items()
+                                                if k.split(".", 1)[0] in one.components})
         truths[label] = true_theta(params)
-        master = Master(scenario.components, list(scenario.connections), params, ordering=ordering)
-        res = master.run(scenario.stop_time, h, record=list(scenario.record), output_interval=output_interval)
+        master = Master(one.components, list(one.connections), params, ordering=ordering)
+        res = master.run(one.stop_time, h, record=list(one.record), output_interval=output_interval)
         results[label] = res
         stem = scenario.name + (f"_{label}" if label else "")
         csv_files.append(write_csv(out_dir / f"{stem}.csv", res))
-        ssp_files.append(export_ssp(scenario, out_dir / f"{stem}.ssp", params, step=h))
+        ssp_files.append(export_ssp(one, out_dir / f"{stem}.ssp", params, step=h))
         metrics += [(label, phase_metrics(res.time, res.data, p)) for p in scenario.phases]
     table = format_table(metrics)
     (out_dir / f"{scenario.name}_metrics.txt").write_text(table + "\n")
@@ -59,5 +66,14 @@ def run_scenario(scenario: Scenario, out_dir: Path, stop_time: float | None = No
         {"scenario": scenario.name, "step": h, "ordering": ordering,
          "stopped": {k: r.stopped for k, r in results.items()},
          "metrics": [{"variant": v, **as_dict(m)} for v, m in metrics]}, indent=2) + "\n")
-    figure = plot_run(scenario, results, out_dir / f"{scenario.name}.png", truths) if plot else None
-    return Report(scenario, results, metrics, csv_files, ssp_files, figure, table)
+    figure = None
+    if plot:
+        if scenario.report == "rig":
+            figure = plot_rig(scenario, results, out_dir / f"{scenario.name}.png")
+        else:
+            figure = plot_run(scenario, results, out_dir / f"{scenario.name}.png", truths)
+    found = {v for v, _ in metrics}
+    rig_bars = bars(metrics) if scenario.report == "rig" and set(BAR_VARIANTS) <= found else []
+    if rig_bars:
+        (out_dir / f"{scenario.name}_bars.txt").write_text("\n".join(b.line() for b in rig_bars) + "\n")
+    return Report(scenario, results, metrics, csv_files, ssp_files, figure, table, rig_bars)
