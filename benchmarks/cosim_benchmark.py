@@ -20,6 +20,15 @@ In one process, interleaved run by run, median of ``--runs``:
    the same FMUs), timed inside the child;
 5. **libcosim**: ``paper``'s SSP, and ClosedLoop.fmu alone, in libcosim (child processes,
    libpython preloaded; timed inside the child: libcosim's worker threads are host threads).
+   ClosedLoop.fmu three ways: libcosim's default pool (one worker on this 2-core machine: the
+   worker steps the FMU, the calling thread waits on a condition variable, some six futex calls
+   per step); 0 workers (the calling thread steps it, as FMPy does); and the default pool with
+   the process pinned to one core, beside FMPy pinned the same way. The pinned pair separates
+   what the FMU costs in a host thread from the cross-core wake-ups of libcosim's pool, which a
+   C FMU pays too (Dahlquist.fmu of the Reference FMUs: about 20 µs per step with the pool
+   against 2 without, here);
+6. **fmusim** (when ``$FMUSIM`` or ``PATH`` has it), a C host whose only thread has no Python
+   thread state: the whole process, start-up included.
 
 For each: the wall time, the real-time factor and the ratio to the floor. Then µs per doStep
 of each FMU (from a timed master run), the peak RSS of master runs that record every step
@@ -44,7 +53,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from scenarios.catalog import SCENARIOS  # noqa: E402
-from scenarios.interop.hosts import host_environment  # noqa: E402
+from scenarios.interop.hosts import fmusim, host_environment  # noqa: E402
 from scenarios.paths import FMU_DIR  # noqa: E402
 
 H = 1e-3
@@ -117,19 +126,23 @@ assert r.stopped is None, r.stopped
 print(wall, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 ''',
     "container": '''
-import sys, time
+import os, sys, time
 from fmpy import simulate_fmu
 path, stop = sys.argv[1], float(sys.argv[2])
+if sys.argv[3:] == ["pin"]:
+    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
 t0 = time.perf_counter()
 simulate_fmu(path, stop_time=stop, output_interval=1e-3, start_values={"t_switch": stop / 2})
 print(time.perf_counter() - t0)
 ''',
     "libcosim": '''
-import sys, time
+import os, sys, time
 from scenarios.interop.libcosim import run_ssp, to_ns
-ssp, stop, record = sys.argv[1], float(sys.argv[2]), sys.argv[3].split(",")
+ssp, stop, record, options = sys.argv[1], float(sys.argv[2]), sys.argv[3].split(","), sys.argv[4:]
+if "pin" in options:  # libcosim's threads inherit the affinity
+    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
 t0 = time.perf_counter()
-run_ssp(ssp, stop, to_ns(1e-3), record)
+run_ssp(ssp, stop, to_ns(1e-3), record, use_annotation="annotated" in options)
 print(time.perf_counter() - t0)
 ''',
     "startup": '''
@@ -153,6 +166,16 @@ def child(kind: str, *args: str, env: dict[str, str] | None = None) -> list[floa
     return [float(x) for x in proc.stdout.strip().splitlines()[-1].split()]  # the last line: tools print too
 
 
+def timed_process(argv: list[str], env: dict[str, str]) -> float:
+    """Wall time of a whole host process [s] (for hosts that cannot time themselves)."""
+    t0 = time.perf_counter()
+    proc = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=3600)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"{argv[0]} failed ({proc.returncode}): {proc.stderr[-1500:]}")
+    return wall
+
+
 def build_trivial(into: Path) -> Path:
     script = into / "Trivial.py"
     script.write_text(TRIVIAL)
@@ -161,19 +184,28 @@ def build_trivial(into: Path) -> Path:
     return into / "Trivial.fmu"
 
 
-def single_fmu_ssp(fmu: Path, into: Path) -> Path:
-    """An SSP holding ClosedLoop.fmu alone (for libcosim), with the paper's t_switch."""
+def single_fmu_ssp(fmu: Path, into: Path, worker_threads: int | None = None) -> Path:
+    """An SSP holding ClosedLoop.fmu alone (for libcosim), with the paper's t_switch.
+
+    ``worker_threads`` (libcosim's annotation; run it with ``use_annotation``): the size of
+    libcosim's thread pool; 0 steps the FMU in the thread that calls ``simulate_until``.
+    """
     import zipfile
 
+    algorithm = "" if worker_threads is None else f'''<ssd:DefaultExperiment startTime="0"><ssd:Annotations>
+    <ssc:Annotation type="com.opensimulationplatform"><osp:Algorithm>
+      <osp:FixedStepAlgorithm baseStepSize="{H!r}" numWorkerThreads="{worker_threads}"/></osp:Algorithm>
+    </ssc:Annotation></ssd:Annotations></ssd:DefaultExperiment>'''
     ssd = f'''<?xml version="1.0" encoding="UTF-8"?>
 <ssd:SystemStructureDescription xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"
-  xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" version="1.0" name="closedloop">
+  xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+  xmlns:osp="http://opensimulationplatform.com/SSP/OSPAnnotations" version="1.0" name="closedloop">
   <ssd:System name="closedloop"><ssd:Elements>
     <ssd:Component name="loop" source="resources/{fmu.name}" type="application/x-fmu-sharedlibrary">
       <ssd:Connectors><ssd:Connector name="omega2" kind="output"><ssc:Real/></ssd:Connector></ssd:Connectors>
-    </ssd:Component></ssd:Elements></ssd:System>
+    </ssd:Component></ssd:Elements></ssd:System>{algorithm}
 </ssd:SystemStructureDescription>'''
-    path = into / "closedloop.ssp"
+    path = into / f"closedloop{'' if worker_threads is None else worker_threads}.ssp"
     with zipfile.ZipFile(path, "w") as z:
         z.writestr("SystemStructure.ssd", ssd)
         z.write(fmu, f"resources/{fmu.name}")
@@ -194,6 +226,7 @@ def main() -> None:
     scenario = SCENARIOS["paper"].shortened(stop)
     ssp = export_ssp(scenario, tmp / "paper.ssp", step=H)
     loop_ssp = single_fmu_ssp(FMU_DIR / "ClosedLoop.fmu", tmp)
+    loop_ssp0 = single_fmu_ssp(FMU_DIR / "ClosedLoop.fmu", tmp, worker_threads=0)
     record = "plant.omega1,plant.omega2,plant.q2,switch.u,abc.theta1_hat,abc.theta2_hat"
     host = host_environment()
     cases = {
@@ -203,7 +236,19 @@ def main() -> None:
         "ClosedLoop.fmu, fmpy simulate_fmu": lambda: child("container", str(FMU_DIR / "ClosedLoop.fmu"), str(stop))[0],
         "paper SSP in libcosim (5 FMUs)": lambda: child("libcosim", str(ssp), str(stop), record, env=host)[0],
         "ClosedLoop.fmu in libcosim": lambda: child("libcosim", str(loop_ssp), str(stop), "loop.omega2", env=host)[0],
+        "ClosedLoop.fmu in libcosim, 0 workers": lambda: child(
+            "libcosim", str(loop_ssp0), str(stop), "loop.omega2", "annotated", env=host)[0],
+        "ClosedLoop.fmu, fmpy, one core": lambda: child(
+            "container", str(FMU_DIR / "ClosedLoop.fmu"), str(stop), "pin")[0],
+        "ClosedLoop.fmu in libcosim, one core": lambda: child(
+            "libcosim", str(loop_ssp), str(stop), "loop.omega2", "pin", env=host)[0],
     }
+    fmusim_path = fmusim()
+    if fmusim_path:  # a C host: its only thread has no Python thread state
+        cases["ClosedLoop.fmu in fmusim (whole process)"] = lambda: timed_process(
+            [fmusim_path, "--interface-type", "cs", "--stop-time", repr(stop), "--output-interval", repr(H),
+             "--start-value", "t_switch", repr(stop / 2), "--output-variable", "omega2",
+             "--output-file", str(tmp / "fmusim.csv"), str(FMU_DIR / "ClosedLoop.fmu")], host)
     times: dict[str, list[float]] = {k: [] for k in cases}
     for run in range(args.runs):
         for name, measure in cases.items():
@@ -217,7 +262,13 @@ def main() -> None:
     for name, value in med.items():
         print(f"  {name:40s} {value:9.2f} {stop / value:7.1f} {value / steps * 1e6:8.1f} {value / floor:8.2f}")
     fmpy_loop = med["ClosedLoop.fmu, fmpy simulate_fmu"]
-    print(f"  ClosedLoop.fmu: libcosim / fmpy = {med['ClosedLoop.fmu in libcosim'] / fmpy_loop:.2f}")
+    print(f"  ClosedLoop.fmu: libcosim / fmpy = {med['ClosedLoop.fmu in libcosim'] / fmpy_loop:.2f} "
+          f"(libcosim's default pool: one worker thread, a host thread, steps the FMU; the calling thread "
+          f"waits); with 0 workers {med['ClosedLoop.fmu in libcosim, 0 workers'] / fmpy_loop:.2f}; both on "
+          f"one core {med['ClosedLoop.fmu in libcosim, one core'] / med['ClosedLoop.fmu, fmpy, one core']:.2f}")
+    if "ClosedLoop.fmu in fmusim (whole process)" in med:
+        print(f"  ClosedLoop.fmu: fmusim (whole process, start-up included) / fmpy = "
+              f"{med['ClosedLoop.fmu in fmusim (whole process)'] / fmpy_loop:.2f}")
 
     # µs per doStep of each FMU, from a timed master run (in this process)
     from scenarios.master import Master
