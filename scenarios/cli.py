@@ -2,7 +2,8 @@
 
     python -m scenarios list
     python -m scenarios run NAME [--out DIR] [--stop-time T] [--step H] [--set COMP.PARAM=VALUE ...]
-                                 [--ordering {gauss-seidel,jacobi}] [--variant LABEL ...] [--no-plot]
+                                 [--ordering {gauss-seidel,jacobi}] [--delay COMP.INPUT=N ...]
+                                 [--variant LABEL ...] [--no-plot]
     python -m scenarios build [MODEL ...]
     python -m scenarios libcosim NAME --out FILE.csv [--stop-time T] [--step H] [--set ...] [--record A,B]
                                       [--variant LABEL]
@@ -64,6 +65,18 @@ def _assigned(text: str, parse: Callable[[str], Any], form: str = "value") -> tu
 def assignment(text: str) -> tuple[str, Any]:
     """``comp.param=value`` as a (name, value) pair, for argparse."""
     return _assigned(text, parse_value)
+
+
+def _steps(text: str) -> int:
+    value = int(text)  # ValueError for a non-integer
+    if value < 0:
+        raise ValueError(f"{text} steps: a delay is a whole number >= 0")
+    return value
+
+
+def delay(text: str) -> tuple[str, int]:
+    """``comp.input=N`` (N whole steps >= 0) as a (name, steps) pair, for argparse."""
+    return _assigned(text, _steps, "N")
 
 
 def grid_axis(text: str) -> tuple[str, tuple[float, ...]]:
@@ -144,8 +157,12 @@ def _run(args: argparse.Namespace) -> int:
         raise ValueError(f"{scenario.name} has no variant {', '.join(sorted(unknown))} "
                          f"(have {', '.join(label for label, _ in scenario.variants)})")
     report = run_scenario(scenario, out, stop_time=args.stop_time, step=args.step, overrides=dict(args.set),
-                          plot=not args.no_plot, ordering=args.ordering, variants=args.variant or None)
+                          plot=not args.no_plot, ordering=args.ordering, variants=args.variant or None,
+                          delays=dict(args.delay))
     print(f"{scenario.name}: {scenario.description}")
+    if args.delay:
+        print("delays (the master's; the SSP files carry none): "
+              + ", ".join(f"{ref} {n} step{'s' if n != 1 else ''}" for ref, n in args.delay))
     print(report.table)
     for bar in report.bars:
         print(f"bar: {bar.line()}")
@@ -271,6 +288,9 @@ def main(argv: list[str] | None = None) -> int:
     _run_options(p_run)
     p_run.add_argument("--out", help="output folder (default out/NAME)")
     _ordering_option(p_run)
+    p_run.add_argument("--delay", action="append", default=[], type=delay, metavar="COMP.INPUT=N",
+                       help="N extra steps of transport delay on the connection into this input, e.g. "
+                            "plant.u_a=2 (repeatable; a rig's computation delay)")
     p_run.add_argument("--variant", action="append", metavar="LABEL",
                        help="run only this variant (repeatable; default: all)")
     p_run.add_argument("--no-plot", action="store_true", help="skip the figure")

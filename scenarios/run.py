@@ -33,8 +33,13 @@ class Report:
 
 def run_scenario(scenario: Scenario, out_dir: Path, stop_time: float | None = None, step: float | None = None,
                  overrides: dict[str, Any] | None = None, plot: bool = True, ordering: str = "gauss-seidel",
-                 output_interval: float | None = None, variants: list[str] | None = None) -> Report:
-    """Simulate every variant of ``scenario`` (or those in ``variants``) and write its outputs into ``out_dir``."""
+                 output_interval: float | None = None, variants: list[str] | None = None,
+                 delays: dict[str, int] | None = None) -> Report:
+    """Simulate every variant of ``scenario`` (or those in ``variants``) and write its outputs into ``out_dir``.
+
+    ``delays`` (``{"plant.u_a": 2}``): extra steps of transport delay on connections, see
+    :class:`~scenarios.master.Master`; the exported SSP files do not carry them.
+    """
     if build.missing_fmus():
         build.build_all()
     if stop_time is not None:
@@ -53,7 +58,8 @@ def run_scenario(scenario: Scenario, out_dir: Path, stop_time: float | None = No
         params = one.variant_parameters(label, {k: v for k, v in (overrides or {}).items()
                                                 if k.split(".", 1)[0] in one.components})
         truths[label] = true_theta(params)
-        master = Master(one.components, list(one.connections), params, ordering=ordering)
+        mine = {k: n for k, n in (delays or {}).items() if k.split(".", 1)[0] in one.components}
+        master = Master(one.components, list(one.connections), params, ordering=ordering, delays=mine)
         res = master.run(one.stop_time, h, record=list(one.record), output_interval=output_interval)
         results[label] = res
         stem = scenario.name + (f"_{label}" if label else "")

@@ -63,3 +63,35 @@ def test_paper_as_printed_ends_cleanly_and_says_what_happened(fmus, tmp_path):
     else:
         assert m["ABC"].rms_error > 0.1
     assert report.figure.exists()
+
+
+@pytest.mark.parametrize("steps", [0, 3])
+def test_run_delay_option_is_the_masters_transport_delay(fmus, tmp_path, steps):
+    """``run --delay plant.u_a=N`` delivers the switch's command N steps late, as ``Master(delays=...)``."""
+    from scenarios.cli import main
+    from scenarios.master import Master
+    from scenarios.results import read_csv
+
+    out = tmp_path / "cli"
+    assert main(["run", "paper", "--stop-time", "0.4", "--delay", f"plant.u_a={steps}", "--no-plot",
+                 "--out", str(out)]) == 0
+    _, data = read_csv(out / "paper.csv")
+    sc = SCENARIOS["paper"].shortened(0.4)
+    m = Master(sc.components, list(sc.connections), sc.variant_parameters(), delays={"plant.u_a": steps})
+    direct = m.run(sc.stop_time, sc.step, record=list(sc.record))
+    m.close()
+    assert np.array_equal(data["plant.omega1"], direct.data["plant.omega1"])
+    if steps:  # the delay changes the loop: not the undelayed run
+        m0 = Master(sc.components, list(sc.connections), sc.variant_parameters())
+        plain = m0.run(sc.stop_time, sc.step, record=list(sc.record))
+        m0.close()
+        assert not np.array_equal(data["plant.omega1"], plain.data["plant.omega1"])
+
+
+@pytest.mark.parametrize("bad", ["plant.u_a=-1", "plant.u_a=1.5", "u_a=2"])
+def test_run_delay_option_refuses_what_is_not_a_delay(bad, capsys):
+    from scenarios.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["run", "paper", "--delay", bad])
+    assert "--delay" in capsys.readouterr().err
