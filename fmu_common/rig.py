@@ -22,6 +22,16 @@ U_A_MAX = U_R_MAX / KA  #: V, the command range the amplifier passes unclipped (
 
 #: The plant data a model-based controller knows (measured), by parameter name.
 KNOWN = {"J1": J1, "J2": J2, "C": C, "km": KM, "ke": KE, "R": R, "ka": KA}
+#: Unit and description of each entry of KNOWN, as the model-based FMUs declare them.
+KNOWN_VARIABLES = {
+    "J1": ("kg.m2", "Motor inertia J1 (known)"),
+    "J2": ("kg.m2", "Load inertia J2 (known)"),
+    "C": ("N.m/rad", "Shaft stiffness C (known)"),
+    "km": ("N.m/A", "Motor torque constant km (known)"),
+    "ke": ("V.s/rad", "Back-EMF constant ke (known)"),
+    "R": ("Ohm", "Armature resistance R (known)"),
+    "ka": ("1", "Amplifier gain ka (known)"),
+}
 #: The unknowns of the paper's design: θ1 = δ [rad] and θ2 = α/J2 [rad/s²].
 THETA1 = DELTA
 THETA2 = ALPHA / J2

@@ -86,14 +86,15 @@ def test_libcosim_holds_the_tracking_bars(fmus):
 
 @needs_libcosim
 def test_libcosim_worker_threads_give_the_same_result(fmus):
-    """libcosim steps the FMUs from its thread pool: 1 or 4 worker threads, bit-identical results."""
+    """libcosim steps the FMUs from its thread pool: 0 (the calling thread), 1 or 4 worker threads, bit-identical."""
     from scenarios.interop.libcosim import run_libcosim
 
     scenario = SCENARIOS["tracking"].shortened(1.0)
-    one, four = (run_libcosim(scenario, record=COMPARED, worker_threads=n) for n in (1, 4))
+    none, one, four = (run_libcosim(scenario, record=COMPARED, worker_threads=n) for n in (0, 1, 4))
     assert len(one.time) == 1001
     for key in COMPARED:
         np.testing.assert_array_equal(one.data[key], four.data[key])
+        np.testing.assert_array_equal(one.data[key], none.data[key])
 
 
 @needs_libcosim

@@ -13,15 +13,7 @@ from . import law as bs
 from . import sampled
 from .sampled import BacksteppingLaw, Reference
 
-_PLANT = {
-    "J1": ("kg.m2", "Motor inertia J1 (known)"),
-    "J2": ("kg.m2", "Load inertia J2 (known)"),
-    "C": ("N.m/rad", "Shaft stiffness C (known)"),
-    "km": ("N.m/A", "Motor torque constant km (known)"),
-    "ke": ("V.s/rad", "Back-EMF constant ke (known)"),
-    "R": ("Ohm", "Armature resistance R (known)"),
-    "ka": ("1", "Amplifier gain ka (known)"),
-}
+_PLANT = rig.KNOWN_VARIABLES
 _GAINS = {
     "c1": ("s", "Step-1 gain c1"),
     "c2": ("1/s", "Step-2 gain c2"),

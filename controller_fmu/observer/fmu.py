@@ -12,13 +12,7 @@ from fmu_common.slave import DriveSlave
 from . import law as obs
 
 _MODEL = {
-    "J1": ("kg.m2", "Motor inertia J1 (known)"),
-    "J2": ("kg.m2", "Load inertia J2 (known)"),
-    "C": ("N.m/rad", "Shaft stiffness C (known)"),
-    "km": ("N.m/A", "Motor torque constant km (known)"),
-    "ke": ("V.s/rad", "Back-EMF constant ke (known)"),
-    "R": ("Ohm", "Armature resistance R (known)"),
-    "ka": ("1", "Amplifier gain ka (known)"),
+    **rig.KNOWN_VARIABLES,
     "u_max": ("V", "Amplifier limit on the motor voltage u_r = ka*u_a (known)"),
     "delta": ("rad", "Nominal backlash half-gap delta of the model's dead zone"),
     "alpha": ("N.m", "Nominal Coulomb friction alpha of the model"),

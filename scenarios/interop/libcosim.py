@@ -159,7 +159,8 @@ def run_libcosim(scenario: Scenario | str, stop_time: float | None = None, step:
 
     ``parameters`` default to the (shortened) scenario's; ``step`` is rounded to integer
     nanoseconds; ``worker_threads`` sets the size of libcosim's thread pool (default: one
-    less than the cores). Raises :class:`LibcosimError` when libcosim refuses, fails or crashes.
+    less than the cores; 0 steps the FMUs in the calling thread, the fastest for a single FMU
+    or a container, see INTEROP.md). Raises :class:`LibcosimError` when libcosim refuses, fails or crashes.
     """
     if isinstance(scenario, str):
         scenario = SCENARIOS[scenario]
@@ -176,7 +177,8 @@ def run_libcosim(scenario: Scenario | str, stop_time: float | None = None, step:
         out = Path(tmp) / "libcosim.csv"
         cmd = [sys.executable, "-m", "scenarios.interop.libcosim", str(ssp),
                "--stop-time", repr(float(scenario.stop_time)), "--step-ns", str(step_ns),
-               "--record", ",".join(record), "--out", str(out), *(["--use-annotation"] if worker_threads else [])]
+               "--record", ",".join(record), "--out", str(out),
+               *(["--use-annotation"] if worker_threads is not None else [])]
         proc = subprocess.run(cmd, env=host_environment(), capture_output=True, text=True, timeout=timeout,
                               cwd=tmp)
         if proc.returncode != 0 or not out.exists():

@@ -114,7 +114,7 @@ def system_structure(scenario: Scenario, parameters: dict[str, Any], stop_time: 
     _oms_annotation(experiment, resultFile=f"{scenario.name}_res.mat", loggingInterval="0", bufferSize="10")
     annotation = SubElement(experiment.find(f"{{{SSD}}}Annotations"), f"{{{SSC}}}Annotation",
                             type="com.opensimulationplatform")
-    algorithm = {"baseStepSize": h, **({"numWorkerThreads": str(worker_threads)} if worker_threads else {})}
+    algorithm = {"baseStepSize": h, **({"numWorkerThreads": str(worker_threads)} if worker_threads is not None else {})}
     SubElement(SubElement(annotation, f"{{{OSP}}}Algorithm"), f"{{{OSP}}}FixedStepAlgorithm", **algorithm)
     return _xml(root), ssv_files
 
