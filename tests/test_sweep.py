@@ -356,3 +356,23 @@ def test_sweep_on_an_existing_cluster_leaves_it_running(reference, tmp_path):
             assert len(client.scheduler_info()["workers"]) == 1  # the sweep did not shut it down
     expected = [r for r in reference.rows if r["plant.delta"] == 0.03 and r["plant.alpha"] == 0.05]
     assert _table(report.rows) == _table(expected)  # and its rows are those of the local cluster's
+
+
+def test_a_first_ctrl_c_requests_the_stop_a_second_forces_it():
+    """The handler only sets a flag (no exception inside Dask's calls); a second Ctrl-C raises."""
+    from scenarios.sweep.execute import stop_requests
+
+    before = signal.getsignal(signal.SIGINT)
+    with stop_requests() as stop:
+        assert not stop.requested
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.01)  # the handler runs in the main thread, between bytecodes
+        assert stop.requested
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)
+    with stop_requests() as stop:  # SIGTERM (a batch system's stop) takes the same path
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.01)
+        assert stop.requested
+    assert signal.getsignal(signal.SIGINT) is before  # restored

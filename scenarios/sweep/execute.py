@@ -8,7 +8,11 @@ so remote workers need the project installed but no shared folder.
 
 Ctrl-C (or SIGTERM) stops a sweep cleanly: the rows already finished are kept (also those
 finished but not yet collected), the other tasks are cancelled, and a local cluster is shut
-down. The store then holds everything a rerun needs to resume.
+down. The store then holds everything a rerun needs to resume. The signal only sets a flag
+(:func:`stop_requests`) that the collecting loop polls every 50 ms: an exception raised asynchronously
+inside Dask's ``sync`` calls (collecting, cancelling, closing the cluster) would leave Dask's
+event loop with a broken callback and its traceback in the log. A second Ctrl-C raises
+``KeyboardInterrupt`` at once (a forced stop).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import logging
 import secrets
 import signal
 import threading
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -91,12 +96,28 @@ def _sigint_ignored() -> contextlib.AbstractContextManager[None]:
     return _signal_handler(signal.SIGINT, signal.SIG_IGN)
 
 
-def _sigterm_as_interrupt() -> contextlib.AbstractContextManager[None]:
-    # SIGTERM (a batch system's stop) takes the same clean path as Ctrl-C
-    def handler(_signum: int, _frame: Any) -> None:
-        raise KeyboardInterrupt
+@dataclass
+class StopRequest:
+    """Set by Ctrl-C or SIGTERM (a plain flag: a handler must not take a lock the loop may hold)."""
 
-    return _signal_handler(signal.SIGTERM, handler)
+    requested: bool = False
+
+
+@contextmanager
+def stop_requests() -> Iterator[StopRequest]:
+    """A :class:`StopRequest` that Ctrl-C or SIGTERM (a batch system's stop) sets while the block runs.
+
+    The first signal sets it; a second one raises ``KeyboardInterrupt`` (a forced stop).
+    """
+    stop = StopRequest()
+
+    def handler(_signum: int, _frame: Any) -> None:
+        if stop.requested:
+            raise KeyboardInterrupt
+        stop.requested = True
+
+    with _signal_handler(signal.SIGINT, handler), _signal_handler(signal.SIGTERM, handler):
+        yield stop
 
 
 def _row_of(future: Future, spec: RunSpec) -> dict[str, Any]:
@@ -108,7 +129,8 @@ def _row_of(future: Future, spec: RunSpec) -> dict[str, Any]:
 
 def execute(specs: list[RunSpec], store: ResultStore, client: Client, progress: bool | None = None,
             done: Counts | None = None, total: int | None = None,
-            on_rows: Callable[[list[dict[str, Any]]], None] | None = None) -> Counts:
+            on_rows: Callable[[list[dict[str, Any]]], None] | None = None,
+            stop: StopRequest | None = None) -> Counts:
     """Run ``specs`` on ``client``'s cluster, appending each batch of finished rows to ``store``.
 
     Parameters
@@ -126,6 +148,9 @@ def execute(specs: list[RunSpec], store: ResultStore, client: Client, progress: 
         Runs of the whole sweep, for the bar (default ``len(specs)`` plus ``done``).
     on_rows : callable, optional
         Called with each stored batch (tests use it to follow a sweep).
+    stop : StopRequest, optional
+        Stop when it is requested (see :func:`stop_requests`, which the caller holds around
+        the cluster's lifetime); default: Ctrl-C and SIGTERM during this call.
 
     Returns
     -------
@@ -167,14 +192,18 @@ def execute(specs: list[RunSpec], store: ResultStore, client: Client, progress: 
         bar.update(len(rows))
 
     try:
-        with _sigterm_as_interrupt():
-            for batch in as_completed([f for f, _ in futures.values()]).batches():
-                keep(batch)
-    except KeyboardInterrupt:
-        counts.interrupted = True
-        # rows that finished while we waited are kept too; the rest is cancelled
-        keep([f for f, _ in futures.values() if f.status in ("finished", "error")])
-        client.cancel([f for f, _ in futures.values() if f.key not in collected], force=True)
+        with stop_requests() if stop is None else contextlib.nullcontext(stop) as requested:
+            pending = as_completed([f for f, _ in futures.values()])
+            while not pending.is_empty() and not requested.requested:
+                if pending.has_ready():
+                    keep(pending.next_batch(block=False))
+                else:
+                    time.sleep(0.05)  # polled: the signal handler only sets the flag
+            if requested.requested:
+                counts.interrupted = True
+                # rows that finished while we waited are kept too; the rest is cancelled
+                keep([f for f, _ in futures.values() if f.status in ("finished", "error")])
+                client.cancel([f for f, _ in futures.values() if f.key not in collected], force=True)
     finally:
         bar.close()
         bundle.release()

@@ -16,7 +16,7 @@ from fmpy import read_model_description
 from .. import build
 from ..paths import FMU_DIR
 from . import summary
-from .execute import Counts, connect, execute
+from .execute import Counts, connect, execute, stop_requests
 from .plan import RunSpec, plan
 from .store import ResultStore, write_atomic
 from .studies import Study
@@ -109,9 +109,10 @@ def run_sweep(study: Study, out_dir: Path, stop_time: float | None = None, step:
         before = status_counts(store.rows(ids))
         counts = Counts()
         try:
-            if todo:
-                with connect(workers, scheduler) as client:
-                    counts = execute(todo, store, client, progress=progress, done=before, total=len(specs))
+            if todo:  # Ctrl-C from here on only requests the stop: the cluster is always closed
+                with stop_requests() as stop, connect(workers, scheduler) as client:
+                    counts = execute(todo, store, client, progress=progress, done=before, total=len(specs),
+                                     stop=stop)
         finally:
             store.compact()  # also after Ctrl-C: what finished is merged and kept
         table = store.table(ids)
