@@ -41,8 +41,11 @@ non-Python host, numpy importable).
 
 from __future__ import annotations
 
+import logging
 import shutil
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -147,7 +150,8 @@ def build_closed_loop(dest: Path = FMU_DIR, reference: str = "internal", paramet
                 raise ContainerError(f"{source} not found: run `python -m scenarios build`")
             shutil.copyfile(source, work / source.name)
         try:
-            node.make_fmu(work, fmi_version=2)
+            with _quiet_unexposed_outputs():
+                node.make_fmu(work, fmi_version=2)
         except (AssemblyError, FMUContainerError) as exc:
             raise ContainerError(f"fmu-manipulation-toolbox refused the container: {exc}") from exc
         built = work / target.name
@@ -160,6 +164,26 @@ def build_closed_loop(dest: Path = FMU_DIR, reference: str = "internal", paramet
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.move(str(built), target)
     return target
+
+
+class _UnexposedOutputs(logging.Filter):
+    """Drops the toolbox's "Output '...' is not connected" warnings: by design the container
+    exposes only :data:`OUTPUTS`, so the embedded FMUs' other outputs are all listed (some
+    fifteen lines per build). Every other message, the loop-cut warning included, passes."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (record.levelno == logging.WARNING and record.getMessage().startswith("Output '")
+                    and record.getMessage().endswith("' is not connected"))
+
+
+@contextmanager
+def _quiet_unexposed_outputs() -> Iterator[None]:
+    logger, quiet = logging.getLogger("fmu_manipulation_toolbox"), _UnexposedOutputs()
+    logger.addFilter(quiet)
+    try:
+        yield
+    finally:
+        logger.removeFilter(quiet)
 
 
 def _text(value: Any) -> str:
