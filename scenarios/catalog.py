@@ -168,11 +168,18 @@ def encoders(cpr: int) -> dict[str, Any]:
     return {f"{c}.{n}": cpr for c in ("sensors", "observer") for n in ("cpr1", "cpr2")}
 
 
+#: The twist through the observer, as the backstepping controller reads it on encoders: the
+#: observer's twist takes its corrections through a 1 s low-pass (its quantization does not reach
+#: the twist loop), and the controller trims the twist's slow bias off with an integral of the
+#: speed error (T_i = 0.3 s). README.md, "What the rig shows"; controller_fmu/observer/README.md.
+OBSERVED_TWIST: dict[str, Any] = {"observer.twist_tau": 1.0, "abc.twist_trim_time": 0.3}
+
+
 def _rig_variants() -> tuple[tuple[str, dict[str, Any]], ...]:
     variants = []
     for name, ref in (("paper", PAPER_REFERENCE), ("tracking", TRACKING_REFERENCE)):
         variants.append((f"{name}-exact", dict(ref)))
-        variants += [(f"{name}-{cpr}", {**ref, **encoders(cpr)}) for cpr in (4096, 1024)]
+        variants += [(f"{name}-{cpr}", {**ref, **encoders(cpr), **OBSERVED_TWIST}) for cpr in (4096, 1024)]
     return tuple(variants)
 
 

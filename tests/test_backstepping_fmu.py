@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
@@ -144,3 +146,32 @@ def test_backstepping_with_input_file(fmus):
     assert res["theta2_hat"][-1] == pytest.approx(block.theta[1], rel=1e-12)
     assert res["u_a"][-1] == pytest.approx(block.outputs[0], rel=1e-12)
     assert res["z1"][-1] == pytest.approx(9.5 - 11.0)
+
+
+def test_backstepping_twist_trim_matches_the_block(fmus):
+    """With twist_trim_time the law reads x2 - b, b integrating -(c1/T_i)*z1 (the rig's twist through an observer)."""
+    inst = _abc(fmus, {"theta1_0": 0.01, "theta2_0": 20.0, "twist_trim_time": 0.3})
+    law = replace(_law(), twist_trim_time=0.3)
+    block = law.initial_state((0.01, 20.0), X, REF)
+    inst.set("u_applied", 0.3)
+    for k in range(20):
+        inst.fmu.doStep(k * 1e-3, 1e-3)
+        block = law.step(block, (X[0], X[1] - block.twist_trim, X[2]), REF, True, 0.3, 1e-3)
+        assert inst.get("u_a", "twist_trim") == [block.outputs[0], block.twist_trim]
+    # z1 = -0.5 rad/s held: b grows at (c1/T_i)*0.5 while the command is within its limit
+    assert 0.0 < block.twist_trim <= 20e-3 * 0.07 / 0.3 * 0.5 * (1 + 1e-12)
+    inst.free()
+
+
+def test_twist_trim_is_off_by_default_and_frozen_as_the_adaptation():
+    law = _law()
+    out = law.evaluate(X, (0.01, 20.0), REF)
+    assert law.twist_trim_time == 0.0 and law.trim_rate(X, out) == 0.0
+    trimmed = replace(law, twist_trim_time=0.3)
+    assert trimmed.trim_rate(X, out) == pytest.approx(-0.07 / 0.3 * (X[0] - REF.yd))
+    slow = (0.5, X[1], X[2])  # below adapt_min_speed: the load may stick, the model is wrong
+    assert trimmed.trim_rate(slow, law.evaluate(slow, (0.01, 20.0), REF)) == 0.0
+    assert trimmed.trim_rate(X, out._replace(u=2 * trimmed.u_max)) == 0.0  # saturated
+    # the default block is unchanged by the option's existence: its state has no trim
+    block = law.step(law.initial_state((0.01, 20.0), X, REF), X, REF, True, 0.3, 1e-3)
+    assert block.twist_trim == 0.0

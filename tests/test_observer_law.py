@@ -146,3 +146,35 @@ def test_refusals():
         ob.step(s, 5 * H, H, 1.0, (0.0, 0.0, 0.0), 7 * H, p)
     assert ob.parameter_problems(ob.ObserverParameters()) == []
     assert ob.parameter_problems(replace(ob.ObserverParameters(), cpr1=0, torque_psd=0.0))
+
+
+def test_the_output_twist_takes_the_corrections_through_a_low_pass():
+    """twist_tau: the filter is unchanged; its twist's corrections reach the output x2 through a low-pass."""
+    assert ob.next_twist_lag(1e-4, 2e-5, H, 0.0) == 0.0  # 0: the output is the filter's twist
+    assert ob.next_twist_lag(1e-4, 2e-5, H, 0.5) == pytest.approx(1.2e-4 * math.exp(-H / 0.5))
+    sp = sl.SensorParameters()
+    states = {}
+    for tau in (0.0, 0.5):
+        p = ob.ObserverParameters(twist_tau=tau)
+        integ = DriveIntegrator(DriveParameters())
+        state = integ.initial_state(np.zeros(4), 3.0, 0.0)
+        sensors = sl.initial_state(0.0, 0.0, 0.0, 0.0, sp)
+        obs = ob.initial_state(p, 0.0, 0.0)
+        out, true = [], []
+        for k in range(4000):
+            t = k * H
+            q1, w1, q2, w2 = state.y
+            out.append(ob.estimates(obs.x, obs.twist_lag)["x2"])
+            true.append(q1 - q2)
+            y = (sl.decoded_angle(sensors.held.count1, sp.cpr1), sl.decoded_angle(sensors.held.count2, sp.cpr2),
+                 sensors.held.omega1)
+            obs = ob.step(obs, t, H, 3.0, y, sensors.held.t, p)
+            sensors = sl.step(sensors, t, H, q1, q2, w1, sp)
+            state, _ = integ.advance(state, 3.0, 0.0, H)
+        states[tau] = (obs, np.array(out), np.array(true))
+    (plain, x2_plain, true), (lagged, x2_lagged, _) = states[0.0], states[0.5]
+    assert plain.x == lagged.x and plain.twist_lag == 0.0  # the filter itself is the same
+    late = slice(3000, None)  # constant speed, 3 s after the start
+    assert np.max(np.abs(x2_lagged[late] - true[late])) < sl.quantum(4096)  # within a count
+    jitter = [np.std(np.diff(x[late] - true[late])) for x in (x2_plain, x2_lagged)]
+    assert jitter[1] < 0.25 * jitter[0]  # the step-to-step change of the error: the corrections (9x less)

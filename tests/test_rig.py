@@ -1,5 +1,8 @@
 """The rig scenario's bars (issue 13) on shortened runs: the master (Gauss-Seidel) and libcosim (Jacobi).
 
+The rig's encoder variants read the twist through the observer's low-pass (``observer.twist_tau``)
+and the backstepping's twist trim (``abc.twist_trim_time``): ``scenarios.catalog.OBSERVED_TWIST``.
+
 40 s runs, switch at 20 s: the PID's window is 10-20 s, the backstepping's 30-40 s (the
 metrics' last 10 s of each phase). The figures are in README.md ("What the rig shows").
 """
@@ -31,17 +34,18 @@ def test_tracking_and_saturation_bars_hold(rig):
 
 
 def test_constant_speed_fluctuation(rig):
-    """Both hold 10 rad/s within a few 1e-6 rad/s peak to peak; the PID is the quieter (bar 1 fails)."""
+    """Both hold 10 rad/s within a few 1e-7 rad/s peak to peak; with the rig's twist settings the backstepping is the
+    quieter (bar 1 holds: 1.42e-7 <= 3.22e-7 under Gauss-Seidel, 1.94e-7 <= 4.08e-7 in libcosim)."""
     found, metrics = rig
     m = by_phase(metrics)["paper-4096"]
     pid, abc = m["PID"].peak_to_peak, m["ABC"].peak_to_peak
-    assert pid < 1e-6 and abc < 3e-6, (pid, abc)
-    assert not found[0].holds and abc < 10 * pid
-
-
-def test_a_noisier_observer_makes_the_backstepping_the_quieter(fmus):
-    """With the unknown total torque drifting 1e-14 (N·m/s)²/Hz, both fluctuate more, the PID the most."""
-    found, metrics = run_bars(STOP, overrides={"observer.drift_psd": 1e-14, "observer.twist_drift_psd": 1e-14})
-    m = by_phase(metrics)["paper-4096"]
+    assert pid < 5e-7 and abc < 3e-7, (pid, abc)
     assert found[0].holds, found[0].line()
-    assert m["PID"].peak_to_peak > 3e-6
+
+
+def test_a_noisier_observer_makes_both_fluctuate_more(fmus):
+    """With the unknown total torque drifting 1e-14 (N·m/s)²/Hz both fluctuate 17-40x more than with the default."""
+    _, metrics = run_bars(STOP, overrides={"observer.drift_psd": 1e-14, "observer.twist_drift_psd": 1e-14})
+    m = by_phase(metrics)["paper-4096"]
+    assert m["PID"].peak_to_peak > 3e-6 and m["ABC"].peak_to_peak > 3e-6, (m["PID"].peak_to_peak,
+                                                                             m["ABC"].peak_to_peak)

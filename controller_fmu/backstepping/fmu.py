@@ -92,6 +92,9 @@ class BacksteppingController(DriveSlave):
         self.add("adapt_min_speed", 1.0, causality="parameter", variability="tunable", unit="rad/s",
                  rule=sampled.LIMITS["adapt_min_speed"],
                  description="No adaptation while |omega2| is below this speed (gap and stiction); 0: never [rad/s]")
+        self.add("twist_trim_time", 0.0, causality="parameter", unit="s", rule=sampled.LIMITS["twist_trim_time"],
+                 description="Integral time T_i of the twist trim: the law reads x2 - b with db/dt = -(c1/T_i)*z1, "
+                             "frozen as the adaptation; for a twist input with a slow bias (an observer). 0: none [s]")
         self.state = sampled.SampledState((0.0, 0.0), (0.0,), (0.0,), 0, False)
         inputs = tuple(n for n, _, _ in _INPUTS)
         # Computed in doStep for the next communication point, from a prediction over the loop
@@ -113,6 +116,8 @@ class BacksteppingController(DriveSlave):
                  depends_on=(), getter=lambda: self.state.theta[0])
         self.add("theta2_hat", causality="output", unit="rad/s2", description="Estimate of theta2 = alpha/J2 [rad/s2]",
                  depends_on=(), getter=lambda: self.state.theta[1])
+        self.add("twist_trim", causality="output", unit="rad", depends_on=(), getter=lambda: self.state.twist_trim,
+                 description="Offset b taken off the twist input x2 (twist_trim_time; 0 without) [rad]")
 
     def law(self) -> BacksteppingLaw:
         """The controller as currently parameterized."""
@@ -121,11 +126,12 @@ class BacksteppingController(DriveSlave):
             coeffs = bs.KnownCoefficients.from_plant(**{k: getattr(self, k) for k in _PLANT})
             gains = self.parameters_as(bs.BacksteppingGains, "_cache_gains")
             law = self.__dict__["_cache_law"] = BacksteppingLaw(
-                coeffs, gains, self.variant, self.paper_reading, self.u_max, self.loop_delay, self.adapt_min_speed)
+                coeffs, gains, self.variant, self.paper_reading, self.u_max, self.loop_delay, self.adapt_min_speed,
+                self.twist_trim_time)
         return law
 
     def _x(self) -> tuple[float, float, float]:
-        return self.omega2, self.x2, self.x3
+        return self.omega2, self.x2 - self.state.twist_trim, self.x3
 
     def _ref(self) -> Reference:
         return Reference(self.y_d, self.dy_d, self.d2y_d, self.d3y_d)

@@ -27,6 +27,10 @@ same loop through the controller, and the prediction makes up for the step that 
 ``loop_delay`` declares extra steps between the switch output and the plant that the block
 cannot see (a rig's computation delay, a sensor filter, a delay block); 0 in simulation.
 
+With ``twist_trim_time`` > 0 the block reads the twist input less a trim b̂ that integrates
+−(c1/T_i)·z1 while enabled (frozen as the adaptation is): for a twist from an observer, whose
+slow bias would otherwise leave a speed error (:meth:`BacksteppingLaw.trim_rate`).
+
 The paper variant applies the printed law (41) as it stands (no projection, no freeze).
 The prediction, the output timing, the freezes, Euler and the limit are outside the
 continuous-time Lyapunov proof: README.md has what they do, measured.
@@ -50,7 +54,7 @@ MAX_LAG = 3
 LIMITS: dict[str, rules.Range | frozenset[int]] = {
     "variant": frozenset({CORRECTED, PAPER}), "paper_reading": rules.Range(0, 1), "u_max": rules.POSITIVE,
     "theta1_0": rules.ANY, "theta2_0": rules.ANY, "loop_delay": rules.Range(0, 50),
-    "adapt_min_speed": rules.NON_NEGATIVE,
+    "adapt_min_speed": rules.NON_NEGATIVE, "twist_trim_time": rules.Range(0.0, 1e6),
 }
 #: The corrected variant keeps θ̂1 in [0, θ1_max] and θ̂2 >= 0: it must start there.
 CONSTRAINTS = (
@@ -94,6 +98,8 @@ class SampledState(NamedTuple):
         The switch lag ℓ in use [steps].
     lag_known : bool
         Whether ℓ was read off ``u_applied`` at least once.
+    twist_trim : float
+        The offset b̂ [rad] taken off the twist input (``twist_trim_time``; 0 without).
     """
 
     theta: tuple[float, float]
@@ -101,6 +107,7 @@ class SampledState(NamedTuple):
     applied: tuple[float, ...]
     lag: int
     lag_known: bool
+    twist_trim: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -121,6 +128,9 @@ class BacksteppingLaw:
         Extra steps between the switch output and the plant, declared [steps], >= 0.
     adapt_min_speed : float
         No adaptation while |x1| < adapt_min_speed [rad/s] (corrected variant; 0: never frozen).
+    twist_trim_time : float
+        Integral time T_i [s] of the twist trim (0: none): the law reads x2 − b̂ with
+        db̂/dt = −(c1/T_i)·z1, frozen as the adaptation is (:meth:`trim_rate`).
     """
 
     coeffs: bs.KnownCoefficients
@@ -130,6 +140,7 @@ class BacksteppingLaw:
     u_max: float = rig.U_A_MAX
     loop_delay: int = 0
     adapt_min_speed: float = 1.0
+    twist_trim_time: float = 0.0
 
     def evaluate(self, x: tuple[float, float, float], theta: tuple[float, float], ref: Reference) -> bs.ControlOutput:
         """The law at state ``x = (x1, x2, x3)`` and estimates ``theta``, unsaturated."""
@@ -149,6 +160,18 @@ class BacksteppingLaw:
         if abs(x[0]) < self.adapt_min_speed:
             return 0.0, 0.0
         return bs.adaptation_rates(out, *theta, self.gains, self.u_max)
+
+    def trim_rate(self, x: tuple[float, float, float], out: bs.ControlOutput) -> float:
+        """db̂/dt [rad/s] of the twist trim at ``x`` (twist already trimmed) with ``out`` the law there.
+
+        −(c1/T_i)·z1: an integral of the speed error in the twist the law reads, so that a
+        constant offset of the twist input (an observer's bias) leaves no constant speed error;
+        0 without a trim, and frozen where the adaptation is (|x1| below ``adapt_min_speed``,
+        |u| > u_max).
+        """
+        if self.twist_trim_time <= 0.0 or abs(x[0]) < self.adapt_min_speed or abs(float(out.u)) > self.u_max:
+            return 0.0
+        return -self.gains.c1 / self.twist_trim_time * float(out.z1)
 
     def tracked_estimates(self, x: tuple[float, float, float], theta: tuple[float, float], ref: Reference,
                           u_applied: float) -> tuple[float, float]:
@@ -221,7 +244,7 @@ class BacksteppingLaw:
         st : SampledState
             State at t_k.
         x : tuple of float
-            Measured (x1 [rad/s], x2 [rad], x3 [rad/s]) at t_k.
+            Measured (x1 [rad/s], x2 [rad], x3 [rad/s]) at t_k, the twist trimmed by ``st.twist_trim``.
         ref : Reference
             Reference at t_k.
         enable : bool
@@ -242,12 +265,18 @@ class BacksteppingLaw:
         """
         applied = (float(u_applied),) + st.applied[:-1]
         lag, known = st.lag, st.lag_known
+        trim = st.twist_trim
         if enable:
             recent = st.outputs[:MAX_LAG + 1]
             # tuple.count and index match by identity or ==: the same as == for all but NaN
             if u_applied == u_applied and recent.count(u_applied) == 1:
                 lag, known = recent.index(u_applied), True
+            out = out or self.evaluate(x, st.theta, ref)
             theta = self.advance(x, st.theta, ref, h, out)
+            rate = self.trim_rate(x, out)
+            if rate:
+                trim = st.twist_trim + h * rate
+                x = (x[0], x[1] - h * rate, x[2])
         elif track:
             theta = self.tracked_estimates(x, st.theta, ref, u_applied)
         else:
@@ -255,4 +284,4 @@ class BacksteppingLaw:
         cmds = self.plant_commands(st, applied, lag, known or not enable)
         x_pred = bs.predict_state(x, theta, cmds, h, self.coeffs, self.gains)
         u_next = self.command(self.evaluate(x_pred, theta, reference_ahead(ref, len(cmds) * h)))
-        return SampledState(theta, (u_next,) + st.outputs[:-1], applied, lag, known)
+        return SampledState(theta, (u_next,) + st.outputs[:-1], applied, lag, known, trim)

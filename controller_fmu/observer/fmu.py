@@ -32,6 +32,8 @@ _NOISE = {
     "boost_torque_psd": ("N2.m2.s", "Torque noise density added while an innovation is outside the window"),
     "boost_drift_psd": ("N2.m2/s", "Drift noise density added while an innovation is outside the window"),
     "window": ("1", "Innovation window in encoder counts: beyond it the process noise is boosted"),
+    "twist_tau": ("s", "Time constant of the low-pass through which the output twist x2 takes the filter's corrections "
+                       "of the twist (0: at once)"),
 }
 _OUTPUTS = (
     ("omega1", "rad/s", "Estimated motor speed omega1"),
@@ -91,7 +93,7 @@ class DriveObserver(DriveSlave):
         return self.parameters_as(obs.ObserverParameters)
 
     def _estimates(self) -> dict[str, float]:
-        return self.now("estimates", lambda: obs.estimates(self.state.x))
+        return self.now("estimates", lambda: obs.estimates(self.state.x, self.state.twist_lag))
 
     def initialize(self) -> None:
         p = self.params()

@@ -29,7 +29,9 @@ Per communication step [t_k, t_k + h] with u_a held:
   large one added while an innovation leaves ±``window`` counts (the model is wrong for a
   moment: a reversal through the gap, a load step; the gain rises within a few samples and
   decays again as the samples agree with the model). R is the encoders' quantization noise
-  Δ²/12 (and the tachometer's variance).
+  Δ²/12 (and the tachometer's variance);
+* **output twist** (``twist_tau`` > 0): x2 takes the filter's corrections of the twist, other
+  than those made with the boost, through a first-order low-pass (:func:`next_twist_lag`).
 """
 
 from __future__ import annotations
@@ -77,6 +79,7 @@ class ObserverParameters:
     boost_torque_psd: float = 1.0e-8  # (N·m)²/Hz, added while an innovation is outside the window
     boost_drift_psd: float = 1.0e-6  # (N·m/s)²/Hz, added likewise
     window: float = 1.0  # counts: an innovation beyond ±window quanta boosts the process noise
+    twist_tau: float = 0.0  # s, the output twist takes the filter's corrections of it through a low-pass (0: at once)
     max_lag: int = 8  # steps of history: the oldest sample that can still be used
 
 
@@ -90,6 +93,7 @@ LIMITS: dict[str, rules.Range | frozenset[int]] = {
     "twist_drift_psd": rules.Range(0.0, 1e6, min_open=True),
     "boost_torque_psd": rules.Range(0.0, 1e6), "boost_drift_psd": rules.Range(0.0, 1e6),  # 0: a plain filter
     "window": rules.POSITIVE, "max_lag": rules.Range(0, MAX_HISTORY),
+    "twist_tau": rules.Range(0.0, 1e3),
 }
 
 
@@ -275,6 +279,7 @@ class ObserverState(NamedTuple):
     cov: np.ndarray  # covariance after the last correction (P⁺), or the prior of the first sample
     boosted: bool  # the last correction's innovation was outside the window
     innovation: tuple[float, ...]  # y − H·x⁻ of the last correction (rad, rad[, rad/s])
+    twist_lag: float = 0.0  # rad, the filter's twist less the output twist: corrections not yet passed (twist_tau)
 
 
 def initial_state(p: ObserverParameters, q1_m: float, q2_m: float, omega1: float = 0.0,
@@ -326,7 +331,7 @@ def step(state: ObserverState, t: float, h: float, u_a: float, y: Sequence[float
         x = predict(state.x, u_a, h, p)
         if not all(map(math.isfinite, x)):
             raise ValueError(f"the estimate became non-finite ({x}): the inputs or parameters overflow")
-        return state._replace(x=x, history=history)
+        return state._replace(x=x, history=history, twist_lag=next_twist_lag(state.twist_lag, 0.0, h, p.twist_tau))
     if t_sample > t + tol:
         raise ValueError(f"the sample is stamped t_sample = {t_sample!r} s, after the step's start t = {t!r} s")
     j = next((i for i, e in enumerate(history) if abs(e.t - t_sample) <= tol), None)
@@ -338,16 +343,36 @@ def step(state: ObserverState, t: float, h: float, u_a: float, y: Sequence[float
         phi, q_base, q_boost = transition(p, round(t_sample - state.t_last, 12))
         prior = phi @ prior @ phi.T + (q_base + q_boost if state.boosted else q_base)
     x, post, innov, outside = correct(history[j].x, prior, y, p)
+    uncorrected = predict(state.x, u_a, h, p) if p.twist_tau > 0.0 and not (outside or state.boosted) else x
     entries = list(history)
     for i in range(j, len(entries)):  # the steps since the sample, again, with their commands
         entries[i] = entries[i]._replace(x=x)
         x = predict(x, entries[i].u_a, entries[i].h, p)
     if not (all(map(math.isfinite, x)) and np.all(np.isfinite(post))):
         raise ValueError(f"the estimate became non-finite ({x}): the inputs or parameters overflow")
-    return ObserverState(x, tuple(entries), t_sample, post, outside, innov)
+    # what this correction does to the twist at t + h; boosted (the model is wrong for a moment) it passes at once
+    jump = 0.0 if (outside or state.boosted) else (x[Q1] - x[Q2]) - (uncorrected[Q1] - uncorrected[Q2])
+    return ObserverState(x, tuple(entries), t_sample, post, outside, innov,
+                         next_twist_lag(state.twist_lag, jump, h, p.twist_tau))
 
 
-def estimates(x: Sequence[float]) -> dict[str, float]:
-    """What a controller reads: ω1, ω2, x2 = q1 − q2, x3 = ω1 − ω2, and the rest of the state."""
+def next_twist_lag(lag: float, jump: float, h: float, tau: float) -> float:
+    """The corrections of the twist not yet passed to the output, after a step of ``h`` s [rad].
+
+    ``jump`` is what the step's correction did to the filter's twist q1 − q2 at the step's end
+    (the corrected estimate less the uncorrected prediction; 0 without a new sample, and 0 for
+    a correction with the boost, which the output takes at once: the model was wrong). The
+    output twist is the filter's less this lag: it follows the filter's prediction (the
+    integral of its twist rate x3) at once and its corrections through a first-order low-pass
+    of time constant ``tau`` (0: at once, the lag stays 0).
+    """
+    if tau <= 0.0:
+        return 0.0
+    return (lag + jump) * math.exp(-h / tau)
+
+
+def estimates(x: Sequence[float], lag: float = 0.0) -> dict[str, float]:
+    """What a controller reads: ω1, ω2, x2 = q1 − q2 − ``lag`` (:func:`next_twist_lag`), x3 = ω1 − ω2, the rest."""
     q1, w1, q2, w2, d1, d2 = x
-    return {"q1": q1, "omega1": w1, "q2": q2, "omega2": w2, "x2": q1 - q2, "x3": w1 - w2, "d1": d1, "d2": d2}
+    return {"q1": q1, "omega1": w1, "q2": q2, "omega2": w2, "x2": q1 - q2 - lag, "x3": w1 - w2, "d1": d1,
+            "d2": d2}
