@@ -51,6 +51,8 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from fmu_common.linalg import expm
+
 from .physics import COULOMB, DEAD_ZONE, DriveParameters, motor_voltage
 
 Mode = tuple[int | None, int | None]
@@ -270,21 +272,6 @@ def _hermite_min(g0: float, g1: float, r0: float, r1: float, tau: float) -> floa
                      + (s3 - s2) * tau * r1)
             best = min(best, value)
     return best
-
-
-def expm(M: np.ndarray) -> np.ndarray:
-    """Matrix exponential by scaling and squaring of a degree-18 Taylor series (numpy only)."""
-    norm = float(np.max(np.sum(np.abs(M), axis=1)))
-    s = max(0, int(math.ceil(math.log2(norm))) + 1) if norm > 0.5 else 0
-    A = M / (2.0**s)
-    term = np.eye(M.shape[0])
-    result = term.copy()
-    for k in range(1, 19):
-        term = term @ A / k
-        result = result + term
-    for _ in range(s):
-        result = result @ result
-    return result
 
 
 # -- piecewise-affine models: scalar building blocks of the fast integrator

@@ -45,6 +45,7 @@ from typing import NamedTuple
 import numpy as np
 
 from fmu_common import rig, rules
+from fmu_common.linalg import expm
 
 #: Largest RK4 substep of the prediction [s].
 MAX_SUBSTEP = 1e-3
@@ -179,21 +180,6 @@ def measurement_variance(p: ObserverParameters) -> np.ndarray:
     """R: the quantization noise Δ²/12 of each encoder (and the tachometer's variance)."""
     var = [d * d / 12.0 for d in quanta(p)] + ([p.tacho_std ** 2] if p.tacho else [])
     return np.diag(var)
-
-
-def expm(m: np.ndarray) -> np.ndarray:
-    """Matrix exponential: scaling and squaring of a degree-16 Taylor polynomial (small matrices)."""
-    norm = float(np.max(np.sum(np.abs(m), axis=1)))
-    s = max(0, math.ceil(math.log2(norm)) + 1) if norm > 0.5 else 0
-    a = m / (2.0 ** s)
-    result = np.eye(m.shape[0])
-    term = np.eye(m.shape[0])
-    for k in range(1, 17):
-        term = term @ a / k
-        result = result + term
-    for _ in range(s):
-        result = result @ result
-    return result
 
 
 def discretize(a: np.ndarray, g: np.ndarray, psd: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:

@@ -22,6 +22,16 @@ PANELS = (
 )
 
 
+def save_figure(fig: plt.Figure, path: Path, dpi: int = 110, tight: bool = True) -> Path:
+    """Write ``fig`` to ``path`` (its folder made), close it and return ``path``."""
+    if tight:
+        fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def plot_run(scenario: Scenario, results: dict[str, RunResult], path: Path,
              truths: dict[str, tuple[float, float]] | None = None) -> Path:
     """Save the scenario's figure to ``path``: one panel per signal, one line per variant."""
@@ -47,8 +57,4 @@ def plot_run(scenario: Scenario, results: dict[str, RunResult], path: Path,
     stopped = [f"{k or scenario.name}: {r.stopped}" for k, r in results.items() if r.stopped]
     fig.suptitle(f"{scenario.name}: {scenario.description}" + ("\n" + "; ".join(stopped) if stopped else ""),
                  fontsize=10)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

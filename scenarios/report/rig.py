@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 from ..catalog import Scenario  # noqa: E402
 from ..results import RunResult  # noqa: E402
 from .metrics import WINDOW, PhaseMetrics, phase_metrics  # noqa: E402
+from .plots import save_figure  # noqa: E402
 
 BAR_CPR = 4096
 #: The variants the bars read.
@@ -155,11 +156,7 @@ def plot_rig(scenario: Scenario, results: dict[str, RunResult], path: Path) -> P
         ax_u.set_xlabel("time t [s]")
     fig.suptitle(f"{scenario.name}: the controllers on encoders through the observer, beside the exact state",
                  fontsize=11)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def _window(t: np.ndarray, phase) -> np.ndarray:

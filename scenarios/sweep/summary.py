@@ -22,6 +22,7 @@ import numpy as np  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 
 from ..report.metrics import BAND  # noqa: E402
+from ..report.plots import save_figure  # noqa: E402
 from .studies import Study  # noqa: E402
 
 _STATUS_MARK = {"diverged": "div", "failed": "fail"}
@@ -102,10 +103,7 @@ def figure(study: Study, rows: list[dict[str, Any]], path: Path) -> Path | None:
         fig = _heatmaps(study, rows, panels)
     else:
         fig = _scatter(study, rows, panels)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=80, tight=False)
 
 
 def _rms_range(rows: list[dict[str, Any]], panels: list[tuple[str, str]]) -> tuple[float, float]:
