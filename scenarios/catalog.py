@@ -114,6 +114,14 @@ class Scenario:
         return replace(self, components=dict(comps), connections=conns, record=record, variants=((label, params),),
                        variant_wiring={})
 
+    def applicable(self, values: dict[str, Any] | None) -> dict[str, Any]:
+        """The entries of ``values`` (keyed ``comp.name``) whose component this wiring has.
+
+        An override or a delay given for a whole scenario applies to the variants that have
+        its component (``rig``'s exact-state variants have no sensors or observer).
+        """
+        return {k: v for k, v in (values or {}).items() if k.split(".", 1)[0] in self.components}
+
     def variant_parameters(self, label: str | None = None, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
         """Parameters of one variant (default: the first): the scenario's, the variant's, then ``overrides``.
 

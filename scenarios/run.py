@@ -54,12 +54,10 @@ def run_scenario(scenario: Scenario, out_dir: Path, stop_time: float | None = No
         if variants is not None and label not in variants:
             continue
         one = scenario.variant(label)  # with its wiring
-        # an override applies to the variants that have its component
-        params = one.variant_parameters(label, {k: v for k, v in (overrides or {}).items()
-                                                if k.split(".", 1)[0] in one.components})
+        params = one.variant_parameters(label, one.applicable(overrides))
         truths[label] = true_theta(params)
-        mine = {k: n for k, n in (delays or {}).items() if k.split(".", 1)[0] in one.components}
-        master = Master(one.components, list(one.connections), params, ordering=ordering, delays=mine)
+        master = Master(one.components, list(one.connections), params, ordering=ordering,
+                        delays=one.applicable(delays))
         res = master.run(one.stop_time, h, record=list(one.record), output_interval=output_interval)
         results[label] = res
         stem = scenario.name + (f"_{label}" if label else "")

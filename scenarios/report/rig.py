@@ -100,8 +100,7 @@ def run_bars(stop_time: float | None = None, engine: str = "master", ordering: s
     metrics: list[tuple[str, PhaseMetrics]] = []
     for label in (f"paper-{cpr}", f"tracking-{cpr}", "tracking-exact"):
         one = scenario.variant(label)
-        params = one.variant_parameters(label, {k: v for k, v in (overrides or {}).items()
-                                                if k.split(".", 1)[0] in one.components})
+        params = one.variant_parameters(label, one.applicable(overrides))
         if engine == "libcosim":
             res = run_libcosim(one, step=step, parameters=params)
         elif engine == "master":

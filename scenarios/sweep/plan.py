@@ -140,8 +140,7 @@ def plan(study: Study, stop_time: float | None = None, step: float | None = None
             h = step or scenario.step
             for label, _ in scenario.variants:
                 one = scenario.variant(label)  # with its wiring; the values apply where the component is
-                params = one.variant_parameters(label, {k: v for k, v in {**overrides, **values}.items()
-                                                        if k.split(".", 1)[0] in one.components})
+                params = one.variant_parameters(label, one.applicable({**overrides, **values}))
                 seed = study.seed if sample is not None else None
                 rid = run_id(scenario.name, label, scenario.stop_time, h, ordering, params, seed)
                 if rid in seen:  # e.g. a grid axis of one value twice: the same run once
