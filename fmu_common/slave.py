@@ -34,6 +34,7 @@ import functools
 import hashlib
 import inspect
 import math
+import operator
 import pickle
 import uuid
 from collections.abc import Callable, Iterable, Sequence
@@ -57,6 +58,8 @@ INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = "instantiated", "initializa
 _BEFORE_STEPPING = frozenset({INSTANTIATED, INITIALIZATION})
 # A step must continue the last one, up to this relative tolerance on the time.
 _TIME_TOLERANCE = 1e-9
+_INF = math.inf
+_call = operator.call
 
 _KINDS = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 _CAUSALITY = {c.name: c for c in Fmi2Causality}
@@ -402,11 +405,12 @@ class DriveSlave(Fmi2Slave):
                 reason = f" ({self.failed_reason})" if self.failed_reason else ""
                 self.error(f"doStep refused: the instance is in {self.fmi_mode}, not stepping{reason}")
                 return False
-            if not (math.isfinite(step_size) and step_size > 0.0):
+            if not 0.0 < step_size < _INF:  # False for NaN too
                 self.error(f"doStep refused: communication step size h = {step_size!r} must be finite and > 0")
                 return False
-            if not math.isfinite(current_time) or abs(current_time - self.time) > _TIME_TOLERANCE * max(
-                    1.0, abs(current_time)):
+            lag = current_time - self.time  # NaN when current_time is not finite: refused below
+            if not (-_TIME_TOLERANCE <= lag <= _TIME_TOLERANCE
+                    or abs(lag) <= _TIME_TOLERANCE * abs(current_time) < _INF):
                 self.error(f"doStep refused: currentCommunicationPoint = {current_time!r} s does not continue the "
                            f"last step, which ended at {self.time!r} s")
                 return False
@@ -466,7 +470,7 @@ class DriveSlave(Fmi2Slave):
     def _get(self, vrs: list[int], kind: str, zero: Any) -> list[Any]:
         getters = (self._fmi_getters or self._tables())[kind]
         try:
-            return [getters[vr]() for vr in vrs]
+            return list(map(_call, map(getters.__getitem__, vrs)))
         except Exception as exc:  # noqa: BLE001
             return self._get_failed(vrs, kind, zero, getters, exc)
 
@@ -489,8 +493,8 @@ class DriveSlave(Fmi2Slave):
         # The hot path of every host: _get inlined, and its own guard (see _escaped).
         try:
             getters = self._fmi_real_getters if self._fmi_getters is not None else self._tables()["Real"]
-            try:
-                values = [getters[vr]() for vr in vrs]
+            try:  # C-level loops: no comprehension frame per call
+                values = list(map(_call, map(getters.__getitem__, vrs)))
             except Exception as exc:  # noqa: BLE001
                 return self._get_failed(vrs, "Real", 0.0, getters, exc)
             total = sum(values)
@@ -580,11 +584,13 @@ class DriveSlave(Fmi2Slave):
                 self._tables()
             plain = self._fmi_finite_only[self.fmi_mode]
             if len(vrs) == len(values):
-                names = [plain.get(vr) for vr in vrs]
+                names = list(map(plain.get, vrs))
                 total = sum(values)
                 # a non-finite value makes the sum non-finite (a finite sum can overflow: _set then)
                 if total - total == 0.0 and None not in names:
-                    self.__dict__.update(zip(names, values, strict=True))
+                    state = self.__dict__
+                    for name, value in zip(names, values):  # noqa: B905 - equal lengths; strict= costs 0.3 µs
+                        state[name] = value
                     self._now.clear()
                     return
             self._set(vrs, values, "Real")

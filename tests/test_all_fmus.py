@@ -106,6 +106,21 @@ def test_bad_step_size_is_an_error_for_every_fmu(fmus, name, h):
     inst.free()
 
 
+@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("t", [float("nan"), float("inf"), -float("inf"), 0.5, -1e-3])
+def test_a_step_that_does_not_continue_the_last_is_an_error_for_every_fmu(fmus, name, t):
+    inst = Instance(fmus[name])
+    inst.init(MOVING[name])
+    reals = _real_outputs(inst)
+    before = inst.fmu.getReal(reals)
+    with pytest.raises(Exception, match="status 3"):
+        inst.fmu.doStep(t, 1e-3)
+    assert any("does not continue" in m for m in inst.errors()), inst.log
+    assert inst.fmu.getReal(reals) == before
+    inst.fmu.doStep(0.0, 1e-3)  # the host can go on
+    inst.free()
+
+
 #: Start values under which every FMU's outputs move within the first 0.1 s, so that a state
 #: test that restored nothing would fail.
 MOVING = {

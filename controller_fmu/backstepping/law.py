@@ -38,6 +38,7 @@ import numpy as np
 
 from fmu_common import rig, rules
 
+_INF = math.inf
 
 def tanh(x: float | complex) -> float | complex:
     """tanh of a float (math: fast, no numpy warning on overflow) or of a complex (complex-step tests)."""
@@ -309,12 +310,15 @@ def corrected_law(
     k1 = 1.0 - kappa
     th1, th2 = theta1_hat, theta2_hat
 
-    ta = tanh(a * x2)
-    sa = 1.0 - ta * ta  # sech²(a x2)
-    tb = tanh(b * x1)
-    sb = 1.0 - tb * tb  # sech²(b x1)
     z1 = x1 - yd
-    tp = tanh(b * (x1 - kappa * z1))  # the step-1 friction regressor
+    ax2, bx1, bv = a * x2, b * x1, b * (x1 - kappa * z1)
+    if type(ax2) is float and type(bx1) is float and type(bv) is float:  # the FMU's case: no wrapper calls
+        ta, tb, tp = math.tanh(ax2), math.tanh(bx1), math.tanh(bv)
+    else:  # complex-step evaluation (tests)
+        ta, tb, tp = tanh(ax2), tanh(bx1), tanh(bv)
+    sa = 1.0 - ta * ta  # sech²(a x2)
+    sb = 1.0 - tb * tb  # sech²(b x1)
+    # tp = tanh(b v), v = x1 − κ z1: the step-1 friction regressor
     sp = 1.0 - tp * tp
 
     # Step 1: α1 cancels the θ̂-part of z1' (with the regressor tp) and adds the ẏd feed-forward.
@@ -388,8 +392,8 @@ def corrected_law(
 
     if projection:
         # The plant of θ̂ integrates the projected rate, so cancel that one.
-        r1 = project_theta1(th1, dtheta1, gains.theta1_max)
-        r2 = project_theta2(th2, dtheta2)
+        r1 = project_rate(th1, dtheta1, 0.0, gains.theta1_max)  # project_theta1, one call less
+        r2 = project_rate(th2, dtheta2, 0.0, _INF)  # project_theta2
     else:
         r1, r2 = dtheta1, dtheta2
 
@@ -721,6 +725,6 @@ def adaptation_rates(
     if abs(out.u) > u_max:
         return 0.0, 0.0
     return (
-        project_theta1(theta1_hat, float(out.dtheta1), gains.theta1_max),
-        project_theta2(theta2_hat, float(out.dtheta2)),
+        project_rate(theta1_hat, float(out.dtheta1), 0.0, gains.theta1_max),  # project_theta1
+        project_rate(theta2_hat, float(out.dtheta2), 0.0, _INF),  # project_theta2
     )
