@@ -34,7 +34,6 @@ import functools
 import hashlib
 import inspect
 import math
-import operator
 import pickle
 import uuid
 from collections.abc import Callable, Iterable, Sequence
@@ -59,7 +58,6 @@ _BEFORE_STEPPING = frozenset({INSTANTIATED, INITIALIZATION})
 # A step must continue the last one, up to this relative tolerance on the time.
 _TIME_TOLERANCE = 1e-9
 _INF = math.inf
-_call = operator.call
 
 _KINDS = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 _CAUSALITY = {c.name: c for c in Fmi2Causality}
@@ -433,7 +431,8 @@ class DriveSlave(Fmi2Slave):
         """Getters and setters by type and value reference (built once, after the declarations).
 
         Also, per FMI mode, the Real value references that need no check but finiteness (no
-        range, not a parameter, settable in that mode): :meth:`set_real` sets those at once.
+        range, not a parameter, settable in that mode) and the Boolean ones that need none:
+        :meth:`set_real` and :meth:`set_boolean` set those at once (:meth:`_set_plain`).
         """
         getters: dict[str, dict[int, Callable[[], Any]]] = {k: {} for k in _KINDS}
         setters: dict[str, dict[int, _Setter]] = {k: {} for k in _KINDS}
@@ -453,6 +452,10 @@ class DriveSlave(Fmi2Slave):
             mode: {vr: e.name for vr, e in setters["Real"].items()
                    if mode in e.modes and e.check is _finite and not e.parameter}
             for mode in (INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED)}
+        self._fmi_unchecked_bool = {
+            mode: {vr: e.name for vr, e in setters["Boolean"].items()
+                   if mode in e.modes and e.check is None and not e.parameter}
+            for mode in (INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED)}
         self._fmi_setters = setters
         self._fmi_getters = getters
         self._fmi_real_getters = getters["Real"]
@@ -470,7 +473,7 @@ class DriveSlave(Fmi2Slave):
     def _get(self, vrs: list[int], kind: str, zero: Any) -> list[Any]:
         getters = (self._fmi_getters or self._tables())[kind]
         try:
-            return list(map(_call, map(getters.__getitem__, vrs)))
+            return [getters[vrs[0]]()] if len(vrs) == 1 else [getters[vr]() for vr in vrs]
         except Exception as exc:  # noqa: BLE001
             return self._get_failed(vrs, kind, zero, getters, exc)
 
@@ -493,8 +496,14 @@ class DriveSlave(Fmi2Slave):
         # The hot path of every host: _get inlined, and its own guard (see _escaped).
         try:
             getters = self._fmi_real_getters if self._fmi_getters is not None else self._tables()["Real"]
-            try:  # C-level loops: no comprehension frame per call
-                values = list(map(_call, map(getters.__getitem__, vrs)))
+            try:
+                if len(vrs) == 1:  # C hosts and containers ask for one variable per call
+                    value = getters[vrs[0]]()
+                    if value - value == 0.0:
+                        return [value]
+                    values = [value]
+                else:
+                    values = [getters[vr]() for vr in vrs]
             except Exception as exc:  # noqa: BLE001
                 return self._get_failed(vrs, "Real", 0.0, getters, exc)
             total = sum(values)
@@ -575,6 +584,18 @@ class DriveSlave(Fmi2Slave):
                   if v.causality != Fmi2Causality.output and isinstance(v, (Real, Integer))}
         return rules.problems(self, limits, self.constraints)
 
+    def _set_plain(self, plain: dict[int, str], vrs: list[int], values: list[Any], finite: bool) -> bool:
+        # Sets the values when every vr is in ``plain`` (no check but, with ``finite``, being
+        # finite); else False, and _set sets them again value by value, with the checks.
+        state = self.__dict__
+        for vr, value in zip(vrs, values):  # noqa: B905 - equal lengths; strict= costs 0.3 µs a call
+            name = plain.get(vr)
+            if name is None or (finite and value - value != 0.0):  # v - v: NaN for ±inf and NaN
+                return False
+            state[name] = value
+        self._now.clear()
+        return True
+
     def set_real(self, vrs: list[int], values: list[float]) -> None:
         # The hot path: inputs (and unbounded variables) that may be set in this mode and only
         # need to be finite are set at once when all are; anything else takes _set, value by
@@ -582,17 +603,8 @@ class DriveSlave(Fmi2Slave):
         try:
             if self._fmi_getters is None:
                 self._tables()
-            plain = self._fmi_finite_only[self.fmi_mode]
-            if len(vrs) == len(values):
-                names = list(map(plain.get, vrs))
-                total = sum(values)
-                # a non-finite value makes the sum non-finite (a finite sum can overflow: _set then)
-                if total - total == 0.0 and None not in names:
-                    state = self.__dict__
-                    for name, value in zip(names, values):  # noqa: B905 - equal lengths; strict= costs 0.3 µs
-                        state[name] = value
-                    self._now.clear()
-                    return
+            if len(vrs) == len(values) and self._set_plain(self._fmi_finite_only[self.fmi_mode], vrs, values, True):
+                return
             self._set(vrs, values, "Real")
         except BaseException as exc:  # noqa: BLE001
             self._escaped("set_real", exc, None)
@@ -609,6 +621,11 @@ class DriveSlave(Fmi2Slave):
 
     def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
         try:
+            if self._fmi_getters is None:
+                self._tables()
+            if len(vrs) == len(values) and self._set_plain(self._fmi_unchecked_bool[self.fmi_mode], vrs, values,
+                                                           False):
+                return
             self._set(vrs, values, "Boolean")
         except BaseException as exc:  # noqa: BLE001
             self._escaped("set_boolean", exc, None)
