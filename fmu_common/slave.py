@@ -603,7 +603,15 @@ class DriveSlave(Fmi2Slave):
         try:
             if self._fmi_getters is None:
                 self._tables()
-            if len(vrs) == len(values) and self._set_plain(self._fmi_finite_only[self.fmi_mode], vrs, values, True):
+            plain = self._fmi_finite_only[self.fmi_mode]
+            if len(vrs) == 1 == len(values):  # one variable per call (C hosts, containers): no loop
+                name = plain.get(vrs[0])
+                value = values[0]
+                if name is not None and value - value == 0.0:
+                    self.__dict__[name] = value
+                    self._now.clear()
+                    return
+            elif len(vrs) == len(values) and self._set_plain(plain, vrs, values, True):
                 return
             self._set(vrs, values, "Real")
         except BaseException as exc:  # noqa: BLE001

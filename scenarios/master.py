@@ -61,6 +61,7 @@ from fmpy.fmi2 import (
     fmi2ValueReference,
 )
 
+from . import native_loop
 from .paths import EXTRACT_DIR, FMU_DIR
 from .results import RunResult
 
@@ -147,6 +148,9 @@ class Master:
     """
 
     jacobi_time_grid: str = "ns"
+    #: Run the steps in the compiled loop of :mod:`scenarios.native_loop` when gcc is there (the
+    #: same calls and values as the generated Python step, bit for bit); False: the Python step.
+    native_loop: bool = True
 
     def __init__(self, components: dict[str, str], connections: list[tuple[str, str]],
                  parameters: dict[str, Any] | None = None, ordering: str = "gauss-seidel",
@@ -191,6 +195,9 @@ class Master:
             self.delays[dst] = int(n)
         self._source = {dst: src for src, dst in self.connections}
         self._plan = self._evaluation_plan()
+        self._extract_dir = Path(extract_dir)
+        #: Which loop the last run stepped in: "native" or "python".
+        self.loop_used = ""
 
     # ------------------------------------------------------------------ wiring
     def _check(self, ref: str, causality: str | None) -> tuple[str, str]:
@@ -403,8 +410,8 @@ class Master:
                     dst = (comp.name, names[k])
                     src_buf, src_i = cell[self._source[dst]]
                     ring = None
-                    if self.delays.get(dst, 0):
-                        ring = rings[dst] = deque(maxlen=self.delays[dst] + 1)
+                    if self.delays.get(dst, 0):  # one ring per input: the initialization's ops (Jacobi) share it
+                        ring = rings.setdefault(dst, deque(maxlen=self.delays[dst] + 1))
                     copies.append((j, src_buf, src_i, ring))
                 # A Boolean or Integer input (enable, active) rarely changes: it is set only when
                 # its value does, the last value sent kept in ``sent`` (None: never sent).
@@ -461,6 +468,8 @@ class Master:
             src_buf, src_i = cell[self._source[dst]]
             ring.clear()
             ring.extend([src_buf[src_i]] * (ring.maxlen - 1))
+        native = None if time_steps or not self.native_loop else self._native(evaluate, transfer, sources)
+        self.loop_used = "python" if native is None else "native"
         evaluate_now, transfer_now = self._compile(evaluate), self._compile(transfer)
         step_times = [0.0] * len(comps)
         do_steps = self._compile_steps(step_times if time_steps else None)
@@ -485,23 +494,27 @@ class Master:
         gc.disable()
         pending: list[tuple] = []  # recorded rows not yet in ``rows``
         try:
-            for k in range(n_steps + 1):
-                t = (k * step_ns) / 1e9 if ns_grid else k * step
-                evaluate_now()
-                if k % stride == 0 or k == n_steps:
-                    times[row] = t
-                    pending.append(read_record())
-                    row += 1
-                    if row % check_every == 0:
-                        rows[row - check_every:row] = pending  # converted by numpy at once: cheaper than by row
-                        pending.clear()
-                        stopped, row = self._diverged(times, rows, row, check_every, record, limit)
-                        if stopped:
-                            break
-                if k == n_steps:
-                    break
-                transfer_now()
-                do_steps(t, ((k + 1) * step_ns) / 1e9 - t if ns_grid else step)
+            if native is not None:
+                stopped, row = self._run_native(native, times, rows, n_steps, stride, step, step_ns, ns_grid,
+                                                check_every, record, limit)
+            else:
+                for k in range(n_steps + 1):
+                    t = (k * step_ns) / 1e9 if ns_grid else k * step
+                    evaluate_now()
+                    if k % stride == 0 or k == n_steps:
+                        times[row] = t
+                        pending.append(read_record())
+                        row += 1
+                        if row % check_every == 0:
+                            rows[row - check_every:row] = pending  # converted by numpy at once: cheaper than by row
+                            pending.clear()
+                            stopped, row = self._diverged(times, rows, row, check_every, record, limit)
+                            if stopped:
+                                break
+                    if k == n_steps:
+                        break
+                    transfer_now()
+                    do_steps(t, ((k + 1) * step_ns) / 1e9 - t if ns_grid else step)
         except MasterError as exc:  # an FMU refused: the run ends here, with what it recorded
             stopped = str(exc)
         finally:
@@ -513,6 +526,41 @@ class Master:
         extra = {"doStep_s": dict(zip(comps, step_times, strict=True))} if time_steps else {}
         return RunResult(times[:row].copy(), {r: rows[:row, i].copy() for i, r in enumerate(record)},
                          diverged or stopped, extra)
+
+    # ------------------------------------------------------------------ native loop
+    def _native(self, evaluate: list[tuple], transfer: list[tuple], sources: list[tuple[Any, int]]) -> tuple | None:
+        """The compiled loop and its programs for these ops, or None (no gcc, or an op it lacks)."""
+        f = native_loop.loop(self._extract_dir)
+        if f is None:
+            return None
+        handle = lambda comp: ctypes.c_void_p(comp.c).value  # noqa: E731
+        programs = [native_loop.program(ops, self._raw, handle) for ops in (evaluate, transfer)]
+        if None in programs:
+            return None
+        steps = native_loop.step_program(list(self.components.values()), self._raw, handle)
+        return f, programs[0], programs[1], steps, native_loop.record_program(sources)
+
+    def _run_native(self, native: tuple, times: np.ndarray, rows: np.ndarray, n_steps: int, stride: int,
+                    step: float, step_ns: int, ns_grid: bool, check_every: int, record: list[str],
+                    limit: float) -> tuple[str | None, int]:
+        """The loop of :meth:`_simulate` in C, paused every ``check_every`` rows for the divergence check."""
+        f, ev, tr, st, rec = native
+        k, after, row, bad = ctypes.c_int64(0), ctypes.c_int(0), ctypes.c_int64(0), ctypes.c_int64(-1)
+        while True:
+            code = f(ev.ops, ev.n, tr.ops, tr.n, st.ops, st.n, rec, len(record), times.ctypes.data, rows.ctypes.data,
+                     ctypes.byref(k), ctypes.byref(after), n_steps, stride, step, step_ns, int(ns_grid),
+                     ctypes.byref(row), check_every, ctypes.byref(bad))
+            if code:
+                comp, what = (ev, tr, st)[code - 1].failures[bad.value]
+                if code == 3:
+                    t = (k.value * step_ns) / 1e9 if ns_grid else k.value * step
+                    what = f"doStep failed at t = {t:.3f} s"
+                return str(self._failure(comp, what)), row.value
+            if k.value > n_steps:
+                return None, row.value
+            stopped, at = self._diverged(times, rows, row.value, check_every, record, limit)
+            if stopped:
+                return stopped, at
 
     # ------------------------------------------------------------------ compiled steps
     # The per-step work is generated as straight-line Python (as namedtuple does): no loops,

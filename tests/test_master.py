@@ -86,6 +86,62 @@ def test_jacobi_is_another_scheme_and_the_loop_holds_under_both(fmus):
     assert tv_gs < 20.0 and tv_jc < 20.0, (tv_gs, tv_jc)  # chatter at ±10 V would be ~5000 V
 
 
+#: Runs for the native loop against the generated Python step: scenario, stop time, run options, delays.
+_LOOP_CASES = {
+    "paper": ("paper", 1.0, {}, {}),
+    "every 7th step recorded": ("tracking", 1.0, {"output_interval": 7e-3}, {}),
+    "a delayed connection": ("paper", 1.0, {}, {"plant.u_a": 3, "abc.x3": 1}),
+    "a run that diverges": ("paper-as-printed", 4.0, {}, {}),
+}
+
+
+@pytest.mark.parametrize("ordering", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize("case", list(_LOOP_CASES))
+def test_the_native_loop_gives_the_python_step_bit_for_bit(fmus, ordering, case):
+    """The compiled loop (scenarios/native_loop.py) makes the same calls with the same values: the
+    same rows, the same stop and message, also past the 256-row divergence checks."""
+    name, stop, options, delays = _LOOP_CASES[case]
+    scenario = SCENARIOS[name].shortened(stop)
+    runs = {}
+    for native in (True, False):
+        m = Master(scenario.components, list(scenario.connections), scenario.variant_parameters(),
+                   ordering=ordering, delays=delays)
+        m.native_loop = native
+        runs[native] = m.run(scenario.stop_time, 1e-3, record=list(scenario.record), **options)
+        assert m.loop_used == ("native" if native else "python")
+    fast, slow = runs[True], runs[False]
+    assert fast.stopped == slow.stopped
+    if case == "a run that diverges":
+        assert fast.stopped is not None and fast.time[-1] < stop
+    np.testing.assert_array_equal(fast.time, slow.time)
+    for key in scenario.record:
+        np.testing.assert_array_equal(fast.data[key], slow.data[key], err_msg=key)
+
+
+@pytest.mark.parametrize("ordering", ["gauss-seidel", "jacobi"])
+def test_a_delay_of_n_steps_gives_the_initialization_value_first(fmus, ordering):
+    """The input read at t_k holds its source's value of t_(k-N) (Jacobi: one step more, read before
+    the sets); the first steps hold the initialization value (Jacobi once gave them the new value)."""
+    scenario = SCENARIOS["tracking"].shortened(0.05)
+    n = 5
+    m = Master(scenario.components, list(scenario.connections), scenario.variant_parameters(), ordering=ordering,
+               delays={"pid.r": n})
+    res = m.run(0.05, 1e-3, record=["pid.r", "ref.y_d"])
+    shift = n + (ordering == "jacobi")
+    r, yd = res.data["pid.r"], res.data["ref.y_d"]
+    assert yd[1] != yd[0]
+    np.testing.assert_array_equal(r[shift:], yd[:-shift])
+    assert np.all(r[:shift] == yd[0])
+
+
+def test_a_delayed_boolean_connection_takes_the_python_step(fmus):
+    scenario = SCENARIOS["paper"].shortened(0.1)
+    m = Master(scenario.components, list(scenario.connections), scenario.variant_parameters(),
+               delays={"abc.enable": 2})
+    res = m.run(0.1, 1e-3, record=["plant.omega2"])
+    assert res.stopped is None and m.loop_used == "python"
+
+
 @pytest.mark.parametrize("name", list(SCENARIOS))
 def test_every_scenario_runs_shortened(fmus, tmp_path, name):
     report = run_scenario(SCENARIOS[name], tmp_path, stop_time=1.0, plot=(name == "backlash-width"))
