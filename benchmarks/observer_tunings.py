@@ -44,10 +44,10 @@ def main() -> None:
     print(f"  {'':42s} {'[rad/s]':>9s} {'[rad/s]':>9s} {'[rad/s]':>8s} {'[rad/s]':>8s} {'error':>10s}")
     for name, tuning in TUNINGS.items():
         over = {f"observer.{k}": v for k, v in tuning.items()}
-        _, metrics = run_bars(args.stop_time, args.engine, overrides=over)
+        _, metrics, _ = run_bars(args.stop_time, args.engine, overrides=over)
         m = by_phase(metrics)
-        _, wrong = run_bars(args.stop_time, args.engine,
-                            overrides={**over, **{f"observer.{k}": v for k, v in MISMATCH.items()}})
+        _, wrong, _ = run_bars(args.stop_time, args.engine,
+                               overrides={**over, **{f"observer.{k}": v for k, v in MISMATCH.items()}})
         w = by_phase(wrong)
         paper, tracking, exact = m["paper-4096"], m["tracking-4096"], m["tracking-exact"]
         print(f"  {name:42s} {paper['PID'].peak_to_peak:9.2e} {paper['ABC'].peak_to_peak:9.2e} "

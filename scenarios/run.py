@@ -13,7 +13,7 @@ from .interop.ssp import export_ssp
 from .master import Master
 from .report.metrics import PhaseMetrics, as_dict, format_table, phase_metrics
 from .report.plots import plot_run
-from .report.rig import BAR_VARIANTS, Bar, bars, plot_rig
+from .report.rig import BAR_CPR, BAR_VARIANTS, Bar, Floor, bars, encoder_floor, plot_rig
 from .results import RunResult, write_csv
 
 
@@ -29,6 +29,7 @@ class Report:
     figure: Path | None
     table: str
     bars: list[Bar] = field(default_factory=list)  # the rig's bars, when its variants ran
+    floor: list[Floor] = field(default_factory=list)  # the encoders' floor of bar 1's windows, with the bars
 
 
 def run_scenario(scenario: Scenario, out_dir: Path, stop_time: float | None = None, step: float | None = None,
@@ -78,6 +79,10 @@ def run_scenario(scenario: Scenario, out_dir: Path, stop_time: float | None = No
             figure = plot_run(scenario, results, out_dir / f"{scenario.name}.png", truths)
     found = {v for v, _ in metrics}
     rig_bars = bars(metrics) if scenario.report == "rig" and set(BAR_VARIANTS) <= found else []
+    floor: list[Floor] = []
     if rig_bars:
-        (out_dir / f"{scenario.name}_bars.txt").write_text("\n".join(b.line() for b in rig_bars) + "\n")
-    return Report(scenario, results, metrics, csv_files, ssp_files, figure, table, rig_bars)
+        paper = results[f"paper-{BAR_CPR}"]
+        floor = encoder_floor(scenario, paper.time, paper.data)
+        lines = [rig_bars[0].line(), *(f.line() for f in floor), *(b.line() for b in rig_bars[1:])]
+        (out_dir / f"{scenario.name}_bars.txt").write_text("\n".join(lines) + "\n")
+    return Report(scenario, results, metrics, csv_files, ssp_files, figure, table, rig_bars, floor)

@@ -13,6 +13,10 @@ prints them. The bars, at 4096 lines (:data:`BAR_CPR`), from the phases' metrics
    2× the same figure on the exact state;
 3. fewer than 1 % of its samples (from ``SETTLE`` s after the hand-over) are saturated, on
    ``paper`` and on ``tracking``.
+
+Under bar 1 it prints, for information (no bar), the floor the encoders set in each of bar 1's
+windows (:func:`encoder_floor`): the p-p of the observer's speed-estimate error
+``observer.omega2 − plant.omega2``, which both controllers pass on to ω2.
 """
 
 from __future__ import annotations
@@ -55,6 +59,63 @@ class Bar:
         return f"{self.name}: {self.value:.3g} (limit {self.limit:.3g}) {verdict}"
 
 
+@dataclass(frozen=True)
+class Floor:
+    """The encoders' floor in one window of bar 1 (its last ``WINDOW`` s of ``phase``): informative, no bar.
+
+    Attributes
+    ----------
+    phase : str
+        The phase whose window it is (``"PID"`` or ``"ABC"``).
+    error_pp : float
+        Peak-to-peak of the observer's speed-estimate error ``observer.omega2 − plant.omega2`` [rad/s].
+    omega2_pp : float
+        Peak-to-peak of ``plant.omega2``, bar 1's figure for the phase [rad/s].
+    """
+
+    phase: str
+    error_pp: float
+    omega2_pp: float
+
+    @property
+    def ratio(self) -> float:
+        """p-p(ω2) / p-p(error) [-]: about 1 when the controller passes the estimate's error on whole."""
+        return self.omega2_pp / self.error_pp if self.error_pp > 0 else math.nan
+
+    def line(self) -> str:
+        """One line for the command line, under bar 1."""
+        return (f"encoder floor, {self.phase} window: p-p of observer.omega2 - plant.omega2 "
+                f"{self.error_pp:.3g} rad/s, p-p omega2 / floor {self.ratio:.3g} (informative)")
+
+
+def encoder_floor(scenario: Scenario, t: np.ndarray, data: dict[str, np.ndarray]) -> list[Floor]:
+    """The floor of bar 1's windows (the last ``WINDOW`` s of each phase) from a run of ``paper-CPR``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The (shortened) rig scenario, for its phases.
+    t : numpy.ndarray
+        Sample times [s].
+    data : dict of str to numpy.ndarray
+        Recorded signals, with ``plant.omega2`` and ``observer.omega2`` [rad/s].
+
+    Returns
+    -------
+    list of Floor
+        One per phase; ``nan`` figures for a window the run did not reach.
+    """
+    out: list[Floor] = []
+    for phase in scenario.phases:
+        window = _window(t, phase)
+        if t[-1] < phase.end - 1e-9 or window.sum() < 2:
+            out.append(Floor(phase.label, math.nan, math.nan))
+            continue
+        w2 = data["plant.omega2"][window]
+        out.append(Floor(phase.label, float(np.ptp(data["observer.omega2"][window] - w2)), float(np.ptp(w2))))
+    return out
+
+
 def by_phase(metrics: list[tuple[str, PhaseMetrics]]) -> dict[str, dict[str, PhaseMetrics]]:
     """Metrics as ``[variant][phase]``."""
     out: dict[str, dict[str, PhaseMetrics]] = {}
@@ -84,32 +145,37 @@ def bars(metrics: list[tuple[str, PhaseMetrics]], cpr: int = BAR_CPR) -> list[Ba
 
 def run_bars(stop_time: float | None = None, engine: str = "master", ordering: str = "gauss-seidel",
              step: float = 1e-3, overrides: dict[str, Any] | None = None,
-             cpr: int = BAR_CPR) -> tuple[list[Bar], list[tuple[str, PhaseMetrics]]]:
+             cpr: int = BAR_CPR) -> tuple[list[Bar], list[tuple[str, PhaseMetrics]], list[Floor]]:
     """Run the bars' variants of ``rig`` (shortened to ``stop_time``) in ``engine`` and return the bars.
 
     ``engine`` is ``"master"`` (with ``ordering``) or ``"libcosim"`` (its fixed-step algorithm,
-    a Jacobi scheme). ``overrides`` apply to the variants that have their component.
+    a Jacobi scheme). ``overrides`` apply to the variants that have their component. Returns the
+    bars, the phases' metrics and the encoders' floor of bar 1 (:func:`encoder_floor`, ``paper-CPR``).
     """
     from ..catalog import SCENARIOS
-    from ..interop.libcosim import run_libcosim
+    from ..interop.libcosim import DEFAULT_RECORD, run_libcosim
     from ..master import Master
 
     scenario = SCENARIOS["rig"]
     if stop_time is not None:
         scenario = scenario.shortened(stop_time)
     metrics: list[tuple[str, PhaseMetrics]] = []
+    floor: list[Floor] = []
     for label in (f"paper-{cpr}", f"tracking-{cpr}", "tracking-exact"):
         one = scenario.variant(label)
         params = one.variant_parameters(label, one.applicable(overrides))
         if engine == "libcosim":
-            res = run_libcosim(one, step=step, parameters=params)
+            observed = ("observer.omega2",) if "observer" in one.components else ()
+            res = run_libcosim(one, step=step, parameters=params, record=(*DEFAULT_RECORD, *observed))
         elif engine == "master":
             res = Master(one.components, list(one.connections), params, ordering=ordering).run(
                 one.stop_time, step, record=list(one.record))
         else:
             raise ValueError(f"unknown engine '{engine}' (master or libcosim)")
         metrics += [(label, phase_metrics(res.time, res.data, p)) for p in scenario.phases]
-    return bars(metrics, cpr), metrics
+        if label == f"paper-{cpr}":
+            floor = encoder_floor(scenario, res.time, res.data)
+    return bars(metrics, cpr), metrics, floor
 
 
 # ---------------------------------------------------------------------------------------- figure
