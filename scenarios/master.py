@@ -25,11 +25,14 @@ Per communication step ``[t_k, t_k + h]``:
   value its source had N steps earlier (N extra steps of transport delay, as a rig's
   computation delay or a slower host adds; the first N steps get the initialization value).
 
-Speed: the per-step work is a precompiled list of FMI calls through ctypes with prebuilt
-argument arrays (one get and one set per FMU, type and evaluation level; recorded signals
-ride on those gets where their values are final), values copied between arrays, and the
-recording written into a preallocated array. A cycle through direct feedthrough is an
-algebraic loop and is refused. Errors carry the FMU's own log lines.
+Speed: the per-step work is a precompiled list of FMI calls with prebuilt argument arrays
+(one get and one set per FMU, type and evaluation level; recorded signals ride on those gets
+where their values are final), values copied between arrays, and the recording written into
+a preallocated array. The list runs in C (:mod:`scenarios.native_loop`, ``master_loop.c``,
+about a quarter of a step less), else as generated straight-line Python through ctypes (no
+gcc, a timed run, a delayed Boolean connection): the same calls with the same values, bit for
+bit. A cycle through direct feedthrough is an algebraic loop and is refused. Errors carry the
+FMU's own log lines.
 """
 
 from __future__ import annotations
