@@ -91,31 +91,22 @@ def test_all_fmus_in_one_process_run_their_own_code(fmus):
         assert f"{name.lower()}_fmu_common" in out
 
 
+#: Bad doStep arguments (t, h) and what the log must say: a step size that is not finite and > 0,
+#: or a communication point that does not continue the last step.
+_BAD_STEPS = [*((0.0, h, "step size") for h in (0.0, -1e-3, float("nan"), float("inf"))),
+              *((t, 1e-3, "does not continue") for t in (float("nan"), float("inf"), -float("inf"), 0.5, -1e-3))]
+
+
 @pytest.mark.parametrize("name", NAMES)
-@pytest.mark.parametrize("h", [0.0, -1e-3, float("nan"), float("inf")])
-def test_bad_step_size_is_an_error_for_every_fmu(fmus, name, h):
+@pytest.mark.parametrize(("t", "h", "said"), _BAD_STEPS)
+def test_a_bad_step_is_an_error_for_every_fmu(fmus, name, t, h, said):
     inst = Instance(fmus[name])
     inst.init(MOVING[name])
     reals = _real_outputs(inst)
     before = inst.fmu.getReal(reals)
     with pytest.raises(Exception, match="status 3"):
-        inst.fmu.doStep(0.0, h)
-    assert any("step size" in m for m in inst.errors()), inst.log
-    assert inst.fmu.getReal(reals) == before
-    inst.fmu.doStep(0.0, 1e-3)  # the host can go on
-    inst.free()
-
-
-@pytest.mark.parametrize("name", NAMES)
-@pytest.mark.parametrize("t", [float("nan"), float("inf"), -float("inf"), 0.5, -1e-3])
-def test_a_step_that_does_not_continue_the_last_is_an_error_for_every_fmu(fmus, name, t):
-    inst = Instance(fmus[name])
-    inst.init(MOVING[name])
-    reals = _real_outputs(inst)
-    before = inst.fmu.getReal(reals)
-    with pytest.raises(Exception, match="status 3"):
-        inst.fmu.doStep(t, 1e-3)
-    assert any("does not continue" in m for m in inst.errors()), inst.log
+        inst.fmu.doStep(t, h)
+    assert any(said in m for m in inst.errors()), inst.log
     assert inst.fmu.getReal(reals) == before
     inst.fmu.doStep(0.0, 1e-3)  # the host can go on
     inst.free()
