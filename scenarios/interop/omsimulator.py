@@ -5,8 +5,10 @@
 OMSimulator cannot be installed with pip; it builds from source (OpenModelica/OMSimulator with
 its OMSimulator-3rdParty submodule: ``cmake -S . -B build -DCMAKE_BUILD_TYPE=Release
 -DCMAKE_INSTALL_PREFIX=<prefix> && cmake --build build --target install -j2``; everything it
-needs is vendored in 3rdParty, plus Debian's libicu-dev). :func:`omsimulator` finds the
-binary through the ``OMSIMULATOR`` environment variable or ``PATH``.
+needs is vendored in 3rdParty, plus Debian's libicu-dev). Checked with the master branch of
+November 2025 (commit acb56d9, 3rdParty 1168b8e); the release v2.1.3 refuses these SSP files
+(``[getResourceNode] Failed to find node ""``). :func:`omsimulator` finds the binary through
+the ``OMSIMULATOR`` environment variable or ``PATH``.
 
 What OMSimulator needs from the SSP, and gets from :mod:`scenarios.interop.ssp` and the FMUs:
 
