@@ -42,34 +42,40 @@ _LOOPS: dict[str, Any] = {}
 
 
 def loop(cache_dir: Path) -> Any | None:
-    """``master_loop`` of the compiled library (built into ``cache_dir`` on first use), or None without gcc."""
+    """``master_loop`` of the compiled library (built into ``cache_dir`` on first use), or None.
+
+    None when gcc is missing, the build fails or ``cache_dir`` cannot hold the library (read-only,
+    not a folder): the master then runs its generated Python step.
+    """
     digest = hashlib.sha256(SOURCE.read_bytes()).hexdigest()[:16]
-    if digest in _LOOPS:
-        return _LOOPS[digest]
-    target = Path(cache_dir) / f"master_loop-{digest}.so"
-    if not target.exists():
-        if shutil.which("gcc") is None:
-            _LOOPS[digest] = None
-            return None
-        target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".master_loop-", suffix=".so", dir=target.parent)
-        os.close(fd)
-        try:
+    if digest not in _LOOPS:
+        _LOOPS[digest] = _load(Path(cache_dir) / f"master_loop-{digest}.so")
+    return _LOOPS[digest]
+
+
+def _load(target: Path) -> Any | None:
+    tmp = None
+    try:
+        if not target.exists():
+            if shutil.which("gcc") is None:
+                return None
+            target.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=".master_loop-", suffix=".so", dir=target.parent)
+            os.close(fd)
             subprocess.run(["gcc", "-O2", "-shared", "-fPIC", "-Wall", "-Wextra", "-o", tmp, str(SOURCE)],
                            check=True, capture_output=True)
             os.replace(tmp, target)  # atomic: concurrent workers see a whole library or none
-        except (OSError, subprocess.CalledProcessError):
+        f = ctypes.PyDLL(str(target)).master_loop  # the GIL stays held: the FMUs' calls take it at once
+    except (OSError, subprocess.CalledProcessError):
+        if tmp is not None:
             Path(tmp).unlink(missing_ok=True)
-            _LOOPS[digest] = None
-            return None
-    f = ctypes.PyDLL(str(target)).master_loop  # the GIL stays held: the FMUs' calls take it at once
+        return None
     f.restype = ctypes.c_int
     p64 = ctypes.POINTER(ctypes.c_int64)
     f.argtypes = [ctypes.POINTER(Op), ctypes.c_int64, ctypes.POINTER(Op), ctypes.c_int64, ctypes.POINTER(Op),
                   ctypes.c_int64, ctypes.POINTER(Rec), ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, p64,
                   ctypes.POINTER(ctypes.c_int), ctypes.c_int64, ctypes.c_int64, ctypes.c_double, ctypes.c_int64,
                   ctypes.c_int, p64, ctypes.c_int64, p64]
-    _LOOPS[digest] = f
     return f
 
 

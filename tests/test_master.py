@@ -134,6 +134,20 @@ def test_a_delay_of_n_steps_gives_the_initialization_value_first(fmus, ordering)
     assert np.all(r[:shift] == yd[0])
 
 
+def test_without_a_place_for_the_compiled_loop_the_master_takes_the_python_step(fmus, tmp_path, monkeypatch):
+    from scenarios import native_loop
+
+    monkeypatch.setattr(native_loop, "_LOOPS", {})  # not the library this process loaded already
+    blocked = tmp_path / "a-file"
+    blocked.write_text("not a folder")
+    assert native_loop.loop(blocked / "cache") is None  # no error: the caller falls back
+    monkeypatch.setattr(native_loop, "loop", lambda cache_dir: None)
+    scenario = SCENARIOS["paper"].shortened(0.1)
+    m = Master(scenario.components, list(scenario.connections), scenario.variant_parameters())
+    res = m.run(0.1, 1e-3, record=["plant.omega2"])
+    assert res.stopped is None and m.loop_used == "python"
+
+
 def test_a_delayed_boolean_connection_takes_the_python_step(fmus):
     scenario = SCENARIOS["paper"].shortened(0.1)
     m = Master(scenario.components, list(scenario.connections), scenario.variant_parameters(),
