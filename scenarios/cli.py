@@ -356,3 +356,6 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, MasterError, RuntimeError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: the master stops between two steps and frees the FMUs
+        print("interrupted", file=sys.stderr)
+        return 130

@@ -42,10 +42,13 @@ import gc
 import hashlib
 import math
 import shutil
+import signal
 import tempfile
+import threading
 import time
 from collections import defaultdict, deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -113,6 +116,38 @@ def extracted(path: Path, into: Path = EXTRACT_DIR) -> str:
             if not (target / "modelDescription.xml").exists():
                 raise
     return str(target)
+
+
+#: Set by a Ctrl-C during a run's steps (:func:`_ctrl_c_between_steps`); the loops raise it.
+_INTERRUPTED = [False]
+
+
+@contextmanager
+def _ctrl_c_between_steps() -> Iterator[None]:
+    """A Ctrl-C (SIGINT) during the steps becomes a KeyboardInterrupt between two steps.
+
+    Python raises it in whatever code runs, which is mostly an FMU's: the FMU (which may let no
+    exception reach pythonfmu's binary) would answer fmi2Error and the run would end as an FMU
+    failure. Here the first SIGINT only sets a flag that the loops check between steps (the
+    compiled loop returns every ``native_loop.MAX_STEPS`` steps); a second one is Python's
+    again. Only in the main thread, and only while SIGINT has Python's default handler.
+    """
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield
+        return
+
+    def request(_signum: int, _frame: Any) -> None:
+        _INTERRUPTED[0] = True
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    _INTERRUPTED[0] = False
+    signal.signal(signal.SIGINT, request)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        _INTERRUPTED[0] = False
 
 
 def _split(ref: str) -> tuple[str, str]:
@@ -342,7 +377,8 @@ class Master:
                 comp.fmu.instantiate(callbacks=self._callbacks, loggingOn=False)
                 comp.c = comp.fmu.component
                 instantiated.append(comp)
-            return self._simulate(n_steps, step, stride, record, rec_refs, divergence_limit, params, time_steps)
+            with _ctrl_c_between_steps():
+                return self._simulate(n_steps, step, stride, record, rec_refs, divergence_limit, params, time_steps)
         finally:
             for comp in instantiated:  # the libraries stay loaded for the next run
                 self._function(comp, "fmi2Terminate", [fmi2Component])(comp.c)
@@ -502,6 +538,8 @@ class Master:
                                                 check_every, record, limit)
             else:
                 for k in range(n_steps + 1):
+                    if _INTERRUPTED[0]:
+                        raise KeyboardInterrupt
                     t = (k * step_ns) / 1e9 if ns_grid else k * step
                     evaluate_now()
                     if k % stride == 0 or k == n_steps:
@@ -547,12 +585,17 @@ class Master:
                     step: float, step_ns: int, ns_grid: bool, check_every: int, record: list[str],
                     limit: float) -> tuple[str | None, int]:
         """The loop of :meth:`_simulate` in C, paused every ``check_every`` rows for the divergence check."""
+        # (and every MAX_STEPS steps, for Python's signal handlers)
         f, ev, tr, st, rec = native
         k, after, row, bad = ctypes.c_int64(0), ctypes.c_int(0), ctypes.c_int64(0), ctypes.c_int64(-1)
         while True:
             code = f(ev.ops, ev.n, tr.ops, tr.n, st.ops, st.n, rec, len(record), times.ctypes.data, rows.ctypes.data,
                      ctypes.byref(k), ctypes.byref(after), n_steps, stride, step, step_ns, int(ns_grid),
-                     ctypes.byref(row), check_every, ctypes.byref(bad))
+                     ctypes.byref(row), check_every, native_loop.MAX_STEPS, ctypes.byref(bad))
+            if _INTERRUPTED[0]:
+                raise KeyboardInterrupt
+            if code == 4:  # a pause between steps, for a Ctrl-C
+                continue
             if code:
                 comp, what = (ev, tr, st)[code - 1].failures[bad.value]
                 if code == 3:

@@ -93,15 +93,16 @@ static int64_t run_ops(op_t *ops, int64_t n, double t, double h) {
  * Steps k = *k_io .. n_steps of Master._simulate's loop: evaluate, record every stride-th step
  * (and the last), transfer, doStep. It pauses after a record that makes *row_io a multiple of
  * check_every, before that step's transfer (the master checks those rows for divergence and
- * calls again with *after_record_io = 1 to go on), and returns after the last step or at a
- * failure: 0 done or paused, 1 an evaluate op failed, 2 a transfer op, 3 a doStep (*fail_op
- * its index, *k_io the step).
+ * calls again with *after_record_io = 1 to go on), after max_steps doSteps (4: the master
+ * handles a Ctrl-C between calls), after the last step, or at a failure: 0 done or paused for
+ * the check, 1 an evaluate op failed, 2 a transfer op, 3 a doStep (*fail_op its index, *k_io
+ * the step).
  */
 int master_loop(op_t *eval, int64_t n_eval, op_t *transfer, int64_t n_transfer, op_t *steps, int64_t n_step_ops,
                 const rec_t *rec, int64_t n_rec, double *times, double *rows, int64_t *k_io, int *after_record_io,
                 int64_t n_steps, int64_t stride, double step, int64_t step_ns, int ns_grid, int64_t *row_io,
-                int64_t check_every, int64_t *fail_op) {
-    int64_t row = *row_io;
+                int64_t check_every, int64_t max_steps, int64_t *fail_op) {
+    int64_t row = *row_io, stepped = 0;
     int resume = *after_record_io;
     *after_record_io = 0;
     for (int64_t k = *k_io; k <= n_steps; k++) {
@@ -136,6 +137,10 @@ int master_loop(op_t *eval, int64_t n_eval, op_t *transfer, int64_t n_transfer, 
         if (bad >= 0) {
             *k_io = k, *row_io = row, *fail_op = bad;
             return 3;
+        }
+        if (++stepped == max_steps) {
+            *k_io = k + 1, *row_io = row;
+            return 4;
         }
     }
     *k_io = n_steps + 1, *row_io = row;

@@ -22,6 +22,8 @@ from typing import Any
 
 SOURCE = Path(__file__).with_name("master_loop.c")
 CALL, COPY_REAL, COPY_INT, RING, IF_CHANGED, STEP = range(1, 7)
+#: doSteps per call of the loop at most: Python handles a Ctrl-C between calls (some 0.1 s here).
+MAX_STEPS = 1024
 
 
 class Op(ctypes.Structure):
@@ -75,7 +77,7 @@ def _load(target: Path) -> Any | None:
     f.argtypes = [ctypes.POINTER(Op), ctypes.c_int64, ctypes.POINTER(Op), ctypes.c_int64, ctypes.POINTER(Op),
                   ctypes.c_int64, ctypes.POINTER(Rec), ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, p64,
                   ctypes.POINTER(ctypes.c_int), ctypes.c_int64, ctypes.c_int64, ctypes.c_double, ctypes.c_int64,
-                  ctypes.c_int, p64, ctypes.c_int64, p64]
+                  ctypes.c_int, p64, ctypes.c_int64, ctypes.c_int64, p64]
     return f
 
 

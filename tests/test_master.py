@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -89,7 +91,7 @@ def test_jacobi_is_another_scheme_and_the_loop_holds_under_both(fmus):
 #: Runs for the native loop against the generated Python step: scenario, stop time, run options, delays.
 _LOOP_CASES = {
     "paper": ("paper", 1.0, {}, {}),
-    "every 7th step recorded": ("tracking", 1.0, {"output_interval": 7e-3}, {}),
+    "every 7th step recorded": ("tracking", 2.0, {"output_interval": 7e-3}, {}),  # pauses of both kinds
     "a delayed connection": ("paper", 1.0, {}, {"plant.u_a": 3, "abc.x3": 1}),
     "a run that diverges": ("paper-as-printed", 4.0, {}, {}),
 }
@@ -132,6 +134,29 @@ def test_a_delay_of_n_steps_gives_the_initialization_value_first(fmus, ordering)
     assert yd[1] != yd[0]
     np.testing.assert_array_equal(r[shift:], yd[:-shift])
     assert np.all(r[:shift] == yd[0])
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_a_ctrl_c_stops_a_run_between_steps(fmus, native):
+    """A Ctrl-C (SIGINT) mid-run is a KeyboardInterrupt from the master, soon, not an FMU error
+    (the FMU code it lands in would answer fmi2Error): the compiled loop returns to Python every
+    1024 steps, also when it records rarely (the 256-row checks come every 256 s of this run)."""
+    scenario = SCENARIOS["paper"]
+    m = Master(scenario.components, list(scenario.connections), scenario.variant_parameters())
+    m.native_loop = native
+    previous = signal.signal(signal.SIGALRM, lambda *_: signal.raise_signal(signal.SIGINT))
+    signal.setitimer(signal.ITIMER_REAL, 0.5)
+    started = time.perf_counter()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            m.run(100.0, 1e-3, record=["plant.omega2"], output_interval=1.0)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+    assert m.loop_used == ("native" if native else "python")
+    assert time.perf_counter() - started < 3.0  # the whole run takes 10 s or more
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert m.run(0.01, 1e-3, record=["plant.omega2"]).stopped is None  # the master runs again
 
 
 def test_without_a_place_for_the_compiled_loop_the_master_takes_the_python_step(fmus, tmp_path, monkeypatch):
@@ -179,6 +204,19 @@ def test_cli_list_and_errors(fmus):
         assert res.returncode != 0, args
         lines = [ln for ln in res.stderr.strip().splitlines() if ln]
         assert needle in lines[-1] and "Traceback" not in res.stderr, (args, res.stderr)
+
+
+def test_a_ctrl_c_during_a_run_exits_130_without_a_traceback(fmus, tmp_path):
+    # Python's Ctrl-C handler also where CI ignores SIGINT (a background job)
+    code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "from scenarios.cli import main; sys.exit(main(sys.argv[1:]))")
+    proc = subprocess.Popen([sys.executable, "-c", code, "run", "paper", "--no-plot", "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)  # into the steps (the FMUs are built: start-up is about 1 s)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (out, err)
+    assert "interrupted" in err and "Traceback" not in err, err
 
 
 def test_ssp_export_is_valid_and_complete(fmus, tmp_path):
