@@ -1,11 +1,13 @@
 """The master's step loop in C (``master_loop.c``): its build, and the programs it runs.
 
-:class:`scenarios.master.Master` generates each step as straight-line Python over ctypes
-(about 12 µs of a step's 100–130 here, with 19 FMI calls); :func:`loop` compiles the same
-loop in C once (gcc, cached beside the extracted FMUs) and :class:`NativeLoop` translates the
-master's ops into its program: the same FMI calls, in the same order, with the same values,
-so results are identical bit for bit. Without a C compiler :func:`loop` returns None and the
-master runs the generated Python.
+:class:`scenarios.master.Master` can generate each step as straight-line Python over ctypes;
+:func:`loop` compiles the same loop in C once (gcc, cached beside the extracted FMUs) and
+:func:`program`, :func:`step_program` and :func:`record_program` translate the master's ops
+into its programs: the same FMI calls, in the same order, with the same values, so results
+are identical bit for bit. A step of ``paper`` costs about 90 µs here in this loop against
+122 µs in the generated Python (19 FMI calls a step; the FMUs' own Python also runs faster
+with less other code between their calls). Without a C compiler :func:`loop` returns None
+and the master runs the generated Python.
 """
 
 from __future__ import annotations
