@@ -30,9 +30,9 @@ Speed: the per-step work is a precompiled list of FMI calls with prebuilt argume
 where their values are final), values copied between arrays, and the recording written into
 a preallocated array. The list runs in C (:mod:`scenarios.native_loop`, ``master_loop.c``,
 about a quarter of a step less), else as generated straight-line Python through ctypes (no
-gcc, a timed run, a delayed Boolean connection): the same calls with the same values, bit for
-bit. A cycle through direct feedthrough is an algebraic loop and is refused. Errors carry the
-FMU's own log lines.
+gcc, a delayed Boolean connection): the same calls with the same values, bit for bit. A
+cycle through direct feedthrough is an algebraic loop and is refused. Errors carry the FMU's
+own log lines.
 """
 
 from __future__ import annotations
@@ -507,7 +507,7 @@ class Master:
             src_buf, src_i = cell[self._source[dst]]
             ring.clear()
             ring.extend([src_buf[src_i]] * (ring.maxlen - 1))
-        native = None if time_steps or not self.native_loop else self._native(evaluate, transfer, sources)
+        native = self._native(evaluate, transfer, sources) if self.native_loop else None
         self.loop_used = "python" if native is None else "native"
         evaluate_now, transfer_now = self._compile(evaluate), self._compile(transfer)
         step_times = [0.0] * len(comps)
@@ -535,7 +535,7 @@ class Master:
         try:
             if native is not None:
                 stopped, row = self._run_native(native, times, rows, n_steps, stride, step, step_ns, ns_grid,
-                                                check_every, record, limit)
+                                                check_every, record, limit, step_times if time_steps else None)
             else:
                 for k in range(n_steps + 1):
                     if _INTERRUPTED[0]:
@@ -583,30 +583,36 @@ class Master:
 
     def _run_native(self, native: tuple, times: np.ndarray, rows: np.ndarray, n_steps: int, stride: int,
                     step: float, step_ns: int, ns_grid: bool, check_every: int, record: list[str],
-                    limit: float) -> tuple[str | None, int]:
-        """The loop of :meth:`_simulate` in C, paused every ``check_every`` rows for the divergence check."""
-        # (and every MAX_STEPS steps, for Python's signal handlers)
+                    limit: float, step_times: list[float] | None) -> tuple[str | None, int]:
+        """The loop of :meth:`_simulate` in C, paused every ``check_every`` rows for the divergence check
+        (and every ``native_loop.MAX_STEPS`` steps, for a Ctrl-C); ``step_times`` gets the doStep times."""
         f, ev, tr, st, rec = native
         k, after, row, bad = ctypes.c_int64(0), ctypes.c_int(0), ctypes.c_int64(0), ctypes.c_int64(-1)
-        while True:
-            code = f(ev.ops, ev.n, tr.ops, tr.n, st.ops, st.n, rec, len(record), times.ctypes.data, rows.ctypes.data,
-                     ctypes.byref(k), ctypes.byref(after), n_steps, stride, step, step_ns, int(ns_grid),
-                     ctypes.byref(row), check_every, native_loop.MAX_STEPS, ctypes.byref(bad))
-            if _INTERRUPTED[0]:
-                raise KeyboardInterrupt
-            if code == 4:  # a pause between steps, for a Ctrl-C
-                continue
-            if code:
-                comp, what = (ev, tr, st)[code - 1].failures[bad.value]
-                if code == 3:
-                    t = (k.value * step_ns) / 1e9 if ns_grid else k.value * step
-                    what = f"doStep failed at t = {t:.3f} s"
-                return str(self._failure(comp, what)), row.value
-            if k.value > n_steps:
-                return None, row.value
-            stopped, at = self._diverged(times, rows, row.value, check_every, record, limit)
-            if stopped:
-                return stopped, at
+        step_s = None if step_times is None else (ctypes.c_double * max(1, st.n))()
+        try:
+            while True:
+                code = f(ev.ops, ev.n, tr.ops, tr.n, st.ops, st.n, rec, len(record), times.ctypes.data,
+                         rows.ctypes.data, ctypes.byref(k), ctypes.byref(after), n_steps, stride, step, step_ns,
+                         int(ns_grid), ctypes.byref(row), check_every, native_loop.MAX_STEPS, step_s,
+                         ctypes.byref(bad))
+                if _INTERRUPTED[0]:
+                    raise KeyboardInterrupt
+                if code == 4:  # a pause between steps, for a Ctrl-C
+                    continue
+                if code:
+                    comp, what = (ev, tr, st)[code - 1].failures[bad.value]
+                    if code == 3:
+                        t = (k.value * step_ns) / 1e9 if ns_grid else k.value * step
+                        what = f"doStep failed at t = {t:.3f} s"
+                    return str(self._failure(comp, what)), row.value
+                if k.value > n_steps:
+                    return None, row.value
+                stopped, at = self._diverged(times, rows, row.value, check_every, record, limit)
+                if stopped:
+                    return stopped, at
+        finally:
+            if step_s is not None:
+                step_times[:] = step_s[:st.n]
 
     # ------------------------------------------------------------------ compiled steps
     # The per-step work is generated as straight-line Python (as namedtuple does): no loops,

@@ -18,6 +18,7 @@
  */
 #include <stddef.h>
 #include <stdint.h>
+#include <time.h>
 
 enum { CALL = 1, COPY_REAL, COPY_INT, RING, IF_CHANGED, STEP };
 
@@ -42,8 +43,15 @@ typedef struct {
 
 #define WARNING 1
 
-/* Runs ops[0..n); returns -1, or the index of the op that failed. */
-static int64_t run_ops(op_t *ops, int64_t n, double t, double h) {
+static double now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* Runs ops[0..n); returns -1, or the index of the op that failed. With step_s, the wall time
+   of each STEP op i is added to step_s[i] [s]. */
+static int64_t run_ops(op_t *ops, int64_t n, double t, double h, double *step_s) {
     for (int64_t i = 0; i < n; i++) {
         op_t *op = &ops[i];
         switch (op->code) {
@@ -79,9 +87,13 @@ static int64_t run_ops(op_t *ops, int64_t n, double t, double h) {
                the call fails, and then the run ends */
             break;
         }
-        case STEP:
-            if (((step_fn)op->fn)(op->comp, t, h, 1) > WARNING) return i;
+        case STEP: {
+            double start = step_s ? now() : 0.0;
+            int status = ((step_fn)op->fn)(op->comp, t, h, 1);
+            if (step_s) step_s[i] += now() - start;
+            if (status > WARNING) return i;
             break;
+        }
         default:
             return i;
         }
@@ -96,19 +108,19 @@ static int64_t run_ops(op_t *ops, int64_t n, double t, double h) {
  * calls again with *after_record_io = 1 to go on), after max_steps doSteps (4: the master
  * handles a Ctrl-C between calls), after the last step, or at a failure: 0 done or paused for
  * the check, 1 an evaluate op failed, 2 a transfer op, 3 a doStep (*fail_op its index, *k_io
- * the step).
+ * the step). With step_s (or NULL), each component's doStep wall time is added up [s].
  */
 int master_loop(op_t *eval, int64_t n_eval, op_t *transfer, int64_t n_transfer, op_t *steps, int64_t n_step_ops,
                 const rec_t *rec, int64_t n_rec, double *times, double *rows, int64_t *k_io, int *after_record_io,
                 int64_t n_steps, int64_t stride, double step, int64_t step_ns, int ns_grid, int64_t *row_io,
-                int64_t check_every, int64_t max_steps, int64_t *fail_op) {
+                int64_t check_every, int64_t max_steps, double *step_s, int64_t *fail_op) {
     int64_t row = *row_io, stepped = 0;
     int resume = *after_record_io;
     *after_record_io = 0;
     for (int64_t k = *k_io; k <= n_steps; k++) {
         double t = ns_grid ? (double)(k * step_ns) / 1e9 : (double)k * step;
         if (!resume) {
-            int64_t bad = run_ops(eval, n_eval, t, 0.0);
+            int64_t bad = run_ops(eval, n_eval, t, 0.0, NULL);
             if (bad >= 0) {
                 *k_io = k, *row_io = row, *fail_op = bad;
                 return 1;
@@ -127,13 +139,13 @@ int master_loop(op_t *eval, int64_t n_eval, op_t *transfer, int64_t n_transfer, 
         }
         resume = 0;
         if (k == n_steps) break;
-        int64_t bad = run_ops(transfer, n_transfer, t, 0.0);
+        int64_t bad = run_ops(transfer, n_transfer, t, 0.0, NULL);
         if (bad >= 0) {
             *k_io = k, *row_io = row, *fail_op = bad;
             return 2;
         }
         double h = ns_grid ? (double)((k + 1) * step_ns) / 1e9 - t : step;
-        bad = run_ops(steps, n_step_ops, t, h);
+        bad = run_ops(steps, n_step_ops, t, h, step_s);
         if (bad >= 0) {
             *k_io = k, *row_io = row, *fail_op = bad;
             return 3;

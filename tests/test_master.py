@@ -173,6 +173,23 @@ def test_without_a_place_for_the_compiled_loop_the_master_takes_the_python_step(
     assert res.stopped is None and m.loop_used == "python"
 
 
+@pytest.mark.parametrize("native", [True, False])
+def test_a_timed_run_gives_each_doStep_time_and_the_same_rows(fmus, native):
+    scenario = SCENARIOS["paper"].shortened(0.5)
+    m = Master(scenario.components, list(scenario.connections), scenario.variant_parameters())
+    m.native_loop = native
+    plain = m.run(0.5, 1e-3, record=["plant.omega2", "switch.u"])
+    timed = m.run(0.5, 1e-3, record=["plant.omega2", "switch.u"], time_steps=True)
+    assert m.loop_used == ("native" if native else "python")
+    for key in plain.data:
+        np.testing.assert_array_equal(plain.data[key], timed.data[key])
+    seconds = timed.extra["doStep_s"]
+    assert set(seconds) == set(scenario.components)
+    # 500 steps each: more than 1 µs and less than 10 ms per doStep
+    assert all(500 * 1e-6 < s < 500 * 1e-2 for s in seconds.values()), seconds
+    assert seconds["abc"] > seconds["switch"]  # two law evaluations against a selection
+
+
 def test_a_delayed_boolean_connection_takes_the_python_step(fmus):
     scenario = SCENARIOS["paper"].shortened(0.1)
     m = Master(scenario.components, list(scenario.connections), scenario.variant_parameters(),
