@@ -448,14 +448,14 @@ class DriveSlave(Fmi2Slave):
                 modes, refusal = _BEFORE_STEPPING | {STEPPING}, "cannot be set after fmi2Terminate"
             setters[kind][vr] = _Setter(var.name, modes, _checker(kind, info.rule),
                                         var.causality == Fmi2Causality.parameter, refusal)
-        self._fmi_finite_only = {
-            mode: {vr: e.name for vr, e in setters["Real"].items()
-                   if mode in e.modes and e.check is _finite and not e.parameter}
-            for mode in (INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED)}
-        self._fmi_unchecked_bool = {
-            mode: {vr: e.name for vr, e in setters["Boolean"].items()
-                   if mode in e.modes and e.check is None and not e.parameter}
-            for mode in (INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED)}
+        def plain(kind: str, check: Callable[[Any], str | None] | None) -> dict[str, dict[int, str]]:
+            # per mode: the inputs of ``kind`` settable then whose only check is ``check``
+            return {mode: {vr: e.name for vr, e in setters[kind].items()
+                           if mode in e.modes and e.check is check and not e.parameter}
+                    for mode in (INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED)}
+
+        self._fmi_finite_only = plain("Real", _finite)
+        self._fmi_unchecked_bool = plain("Boolean", None)
         self._fmi_setters = setters
         self._fmi_getters = getters
         self._fmi_real_getters = getters["Real"]

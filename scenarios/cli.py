@@ -164,11 +164,12 @@ def _run(args: argparse.Namespace) -> int:
         print("delays (the master's; the SSP files carry none): "
               + ", ".join(f"{ref} {n} step{'s' if n != 1 else ''}" for ref, n in args.delay))
     print(report.table)
-    for i, bar in enumerate(report.bars):
-        print(f"bar: {bar.line()}")
-        if i == 0:  # bar 1's windows: the encoders' floor, informative
-            for f in report.floor:
-                print(f"     {f.line()}")
+    if report.bars:
+        from .report.rig import bar_lines
+
+        print("bars:")
+        for line in bar_lines(report.bars, report.floor):
+            print(f"  {line}")
     for label, res in report.results.items():
         if res.stopped:
             print(f"note: {scenario.name}{' ' + label if label else ''} stopped early, {res.stopped}")
@@ -203,17 +204,14 @@ def _libcosim(args: argparse.Namespace) -> int:
 
 
 def _bars(args: argparse.Namespace) -> int:
-    from .report.rig import run_bars
+    from .report.rig import bar_lines, run_bars
 
     started = time.perf_counter()
     found, _metrics, floor = run_bars(args.stop_time, args.engine, args.ordering, args.step, dict(args.set))
     engine = "libcosim (Jacobi)" if args.engine == "libcosim" else f"the master, {args.ordering}"
     print(f"rig bars, {args.stop_time or SCENARIOS['rig'].stop_time:g} s, in {engine}:")
-    for i, bar in enumerate(found):
-        print(f"  {bar.line()}")
-        if i == 0:  # bar 1's windows: the encoders' floor, informative
-            for f in floor:
-                print(f"    {f.line()}")
+    for line in bar_lines(found, floor):
+        print(f"  {line}")
     print(f"({time.perf_counter() - started:.1f} s)")
     return 0 if all(b.holds for b in found) else 1
 

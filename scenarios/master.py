@@ -509,10 +509,11 @@ class Master:
             ring.extend([src_buf[src_i]] * (ring.maxlen - 1))
         native = self._native(evaluate, transfer, sources) if self.native_loop else None
         self.loop_used = "python" if native is None else "native"
-        evaluate_now, transfer_now = self._compile(evaluate), self._compile(transfer)
         step_times = [0.0] * len(comps)
-        do_steps = self._compile_steps(step_times if time_steps else None)
-        read_record = self._compile_record(sources)
+        if native is None:  # the generated Python step
+            evaluate_now, transfer_now = self._compile(evaluate), self._compile(transfer)
+            do_steps = self._compile_steps(step_times if time_steps else None)
+            read_record = self._compile_record(sources)
 
         n_rows = n_steps // stride + 1 + (1 if n_steps % stride else 0)
         rows = np.empty((n_rows, len(record)))
@@ -574,7 +575,10 @@ class Master:
         f = native_loop.loop(self._extract_dir)
         if f is None:
             return None
-        handle = lambda comp: ctypes.c_void_p(comp.c).value  # noqa: E731
+
+        def handle(comp: Component) -> int:
+            return ctypes.c_void_p(comp.c).value
+
         programs = [native_loop.program(ops, self._raw, handle) for ops in (evaluate, transfer)]
         if None in programs:
             return None

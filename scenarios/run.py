@@ -13,7 +13,7 @@ from .interop.ssp import export_ssp
 from .master import Master
 from .report.metrics import PhaseMetrics, as_dict, format_table, phase_metrics
 from .report.plots import plot_run
-from .report.rig import BAR_CPR, BAR_VARIANTS, Bar, Floor, bars, encoder_floor, plot_rig
+from .report.rig import BAR_CPR, BAR_VARIANTS, Bar, Floor, bar_lines, bars, encoder_floor, plot_rig
 from .results import RunResult, write_csv
 
 
@@ -83,6 +83,5 @@ def run_scenario(scenario: Scenario, out_dir: Path, stop_time: float | None = No
     if rig_bars:
         paper = results[f"paper-{BAR_CPR}"]
         floor = encoder_floor(scenario, paper.time, paper.data)
-        lines = [rig_bars[0].line(), *(f.line() for f in floor), *(b.line() for b in rig_bars[1:])]
-        (out_dir / f"{scenario.name}_bars.txt").write_text("\n".join(lines) + "\n")
+        (out_dir / f"{scenario.name}_bars.txt").write_text("\n".join(bar_lines(rig_bars, floor)) + "\n")
     return Report(scenario, results, metrics, csv_files, ssp_files, figure, table, rig_bars, floor)

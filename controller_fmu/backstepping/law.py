@@ -40,6 +40,7 @@ from fmu_common import rig, rules
 
 _INF = math.inf
 
+
 def tanh(x: float | complex) -> float | complex:
     """tanh of a float (math: fast, no numpy warning on overflow) or of a complex (complex-step tests)."""
     return math.tanh(x) if type(x) is float else np.tanh(x)

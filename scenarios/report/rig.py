@@ -116,6 +116,12 @@ def encoder_floor(scenario: Scenario, t: np.ndarray, data: dict[str, np.ndarray]
     return out
 
 
+def bar_lines(found: list[Bar], floor: list[Floor]) -> list[str]:
+    """The bars, one line each, with the encoders' floor (indented, informative) under bar 1."""
+    lines = [b.line() for b in found]
+    return lines[:1] + [f"  {f.line()}" for f in floor] + lines[1:]
+
+
 def by_phase(metrics: list[tuple[str, PhaseMetrics]]) -> dict[str, dict[str, PhaseMetrics]]:
     """Metrics as ``[variant][phase]``."""
     out: dict[str, dict[str, PhaseMetrics]] = {}
