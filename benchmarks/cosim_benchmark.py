@@ -9,7 +9,7 @@ In one process, interleaved run by run, median of ``--runs``:
    addition; built here with plain pythonfmu, no project code), stepped by a plain fmpy loop:
    one ``setReal``, one ``getReal`` and one ``doStep`` per FMU per step;
 2. **monolithic**: the same plain functions as the FMUs, stepped with the same zero-order-hold
-   semantics, without FMI (:mod:`scenarios.monolithic`);
+   semantics, without FMI (:mod:`tests.monolithic`, the tests' reference);
 3. **master**: ``paper`` through the project's master, every step recorded. Its wall time
    includes the run's instantiation of the five FMUs, which the floor's leaves out: the first
    one in a process imports their Python code (and compiles it when ``PYTHONDONTWRITEBYTECODE``
@@ -105,7 +105,7 @@ print(time.perf_counter() - t0)
     "monolithic": '''
 import sys, time
 from scenarios.catalog import SCENARIOS
-from scenarios.monolithic import simulate_closed_loop
+from tests.monolithic import simulate_closed_loop
 stop = float(sys.argv[1])
 sc = SCENARIOS["paper"].shortened(stop)
 t0 = time.perf_counter()

@@ -17,8 +17,8 @@ pythonfmu 0.7 leaves gaps that this base class closes once:
   releases its Python objects twice when the instance is freed) and fmi2Discard when
   ``do_step`` returns False; it cannot answer fmi2Error. So no exception ever leaves the
   methods pythonfmu calls here (see "native boundary" below): failures become fmi2Error,
-  which the slave writes into a status word owned by the build's status shim
-  (``status_shim.c``), which returns it with the call.
+  which the slave writes into a status word owned by the FMU's binary
+  (``native/shim.c``), which returns it with the call.
 * **state**: its get/set FMU state saves only registered variables. Here the whole instance
   state (integrator, modes, held inputs, time, the FMI mode) is saved.
 
@@ -29,12 +29,12 @@ Subclasses declare variables with :meth:`add`, their parameter rules through ``r
 from __future__ import annotations
 
 import copy
-import ctypes
 import functools
 import hashlib
 import inspect
 import math
 import pickle
+import sys
 import uuid
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -47,10 +47,12 @@ from pythonfmu.enums import Fmi2Status
 from . import rules
 from .units import UNITS
 
-#: Reserved value reference, not in any modelDescription (must match status_shim.c): right after
-#: fmi2Instantiate and fmi2Reset the status shim sets it, through fmi2SetString, to the address
-#: (hex text) of the status word it keeps for the instance. See the "native boundary" section.
+#: Reserved value reference, not in any modelDescription (must match native/shim.c): right after
+#: fmi2Instantiate and fmi2Reset the FMU's binary sets it, through fmi2SetString, to the key under
+#: which it left a writable view of the status word it keeps for the instance, in the module
+#: :data:`STATUS_WORDS`. See the "native boundary" section.
 STATUS_WORD_VR = 2147480001
+STATUS_WORDS = "_drive_fmu_status"
 
 # FMI 2.0 Co-Simulation modes of an instance (what the host called last).
 INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = "instantiated", "initialization mode", "stepping", "terminated"
@@ -64,11 +66,12 @@ _CAUSALITY = {c.name: c for c in Fmi2Causality}
 _VARIABILITY = {v.name: v for v in Fmi2Variability}
 _INITIAL = {i.name: i for i in Fmi2Initial}
 # pythonfmu's own bookkeeping: not model state. Attributes named _fmi* (this layer's tables),
-# _cache* (derived from the parameters) and _now (derived per instant) are not state either.
+# _cache* (derived from the parameters), _memo (see memoized) and _now (derived per instant) are
+# not state either.
 _NOT_STATE = frozenset(
     {"vars", "log_queue", "instance_name", "resources", "visible", "guid", "author", "license",
      "version", "copyright", "modelName", "description", "default_experiment", "_meta", "_status_word",
-     "_errors", "_now"}
+     "_errors", "_now", "_memo"}
 )
 
 
@@ -137,7 +140,7 @@ class DriveSlave(Fmi2Slave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._meta: dict[str, VariableInfo] = {}
-        self._status_word = ctypes.c_int(Fmi2Status.ok)  # replaced by the shim's word (set_string)
+        self._status_word: Any = [0]  # replaced by a view of the binary's word (set_string)
         self._errors = 0  # errors logged so far: a call failed when it logged one
         self._now: dict[str, Any] = {}
         self.fmi_mode = INSTANTIATED
@@ -264,6 +267,20 @@ class DriveSlave(Fmi2Slave):
             value = self.__dict__[key] = factory()
         return value
 
+    def memoized(self, key: Any, factory: Callable[[], Any], size: int = 8) -> Any:
+        """Data derived from the parameter values ``key`` (hashable), kept by this instance across state restores.
+
+        For what is costly to build and depends on nothing but ``key`` (the plant's propagators):
+        not FMU state, never shared with other instances, at most ``size`` keys at a time.
+        """
+        memo = self.__dict__.setdefault("_memo", {})
+        value = memo.get(key)
+        if value is None:
+            if len(memo) >= size:
+                memo.clear()
+            value = memo[key] = factory()
+        return value
+
     def now(self, key: str, factory: Callable[[], Any]) -> Any:
         """Data derived from the inputs, parameters and state (an evaluation of a law), once per instant.
 
@@ -282,9 +299,10 @@ class DriveSlave(Fmi2Slave):
         self._now.clear()
 
     # ================================================================== native boundary
-    # Everything the status shim (status_shim.c) and pythonfmu's binary rely on is in this section.
+    # Everything the FMU's binary (native/shim.c) and pythonfmu's binary rely on is in this section.
     # * Status: the shim keeps one status word per instance, clears it before each FMI call and
-    #   returns the worse of it and the binary's status; error() writes it (no extra crossing).
+    #   returns the worse of it and the binary's status; error() writes it (no extra crossing)
+    #   through a memoryview the shim made (a one-item list where no shim runs: tests in-process).
     # * No exception may leave a method pythonfmu calls: its binary answers fmi2Fatal and releases
     #   the instance's Python objects once then, and once more at fmi2FreeInstance (a double
     #   Py_DECREF: freed objects, heap corruption later). The methods below refuse bad calls
@@ -293,13 +311,15 @@ class DriveSlave(Fmi2Slave):
     def error(self, message: str) -> None:
         """Log ``message`` with fmi2Error and make the current FMI call return fmi2Error."""
         self.log(f"{self.instance_name}: {message}", Fmi2Status.error)
-        self._status_word.value = max(self._status_word.value, Fmi2Status.error)
+        word = self._status_word
+        if word[0] < 3:  # fmi2Error
+            word[0] = 3
         self._errors += 1
 
     @property
     def _status(self) -> Fmi2Status:
         """Worst status recorded during the current FMI call (the shim clears the word before each)."""
-        return Fmi2Status(self._status_word.value)
+        return Fmi2Status(self._status_word[0])
 
     #: The methods pythonfmu's binary calls, and what each answers when it raised anyway.
     _BOUNDARY: dict[str, Callable[..., Any]] = {
@@ -641,8 +661,14 @@ class DriveSlave(Fmi2Slave):
     set_boolean._never_raises = True  # type: ignore[attr-defined]
 
     def set_string(self, vrs: list[int], values: list[str]) -> None:
-        if len(vrs) == 1 and vrs[0] == STATUS_WORD_VR:  # the status shim's word (native boundary)
-            self._status_word = ctypes.c_int.from_address(int(values[0], 16))
+        if len(vrs) == 1 and vrs[0] == STATUS_WORD_VR:  # the binary's status word (native boundary)
+            words = sys.modules.get(STATUS_WORDS)
+            word = None if words is None else words.__dict__.pop(values[0], None)
+            if word is None:
+                self.log(f"{self.instance_name}: no status word under {values[0]!r}: errors read as OK",
+                         Fmi2Status.warning)
+            else:
+                self._status_word = word
             return
         self._set(vrs, values, "String")
 

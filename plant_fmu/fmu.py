@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 from typing import Any
 
 from pythonfmu import Boolean, DefaultExperiment
@@ -29,14 +28,6 @@ _PARAMETERS = {
     "a": ("1/rad", "Smoothing a of the tanh dead zone, eq. (7); needs a*delta < 1"),
     "b": ("s/rad", "Smoothing b of the tanh friction, eq. (8)"),
 }
-
-
-@lru_cache(maxsize=8)
-def _integrator_for(p: physics.DriveParameters) -> DriveIntegrator:
-    # An integrator holds only data derived from the parameters (its propagators), never a
-    # trajectory: instances with the same parameters share it, and a restored FMU state (which
-    # drops the _cache attributes) finds its propagators again instead of rebuilding them.
-    return DriveIntegrator(p)
 
 
 class DrivePlant(DriveSlave):
@@ -120,7 +111,10 @@ class DrivePlant(DriveSlave):
         self.state, self.events = state, events
 
     def _integrator(self) -> DriveIntegrator:
-        return self.cached("_cache_integrator", lambda: _integrator_for(self.params()))
+        # An integrator holds only data derived from the parameters (its propagators), never a
+        # trajectory: a restored FMU state with the same parameters finds it again (memoized).
+        p = self.params()
+        return self.cached("_cache_integrator", lambda: self.memoized(p, lambda: DriveIntegrator(p)))
 
     # -- outputs
     def _shaft_torque(self) -> float:

@@ -1,61 +1,51 @@
-"""Event-located integration of the drive over one communication step.
+"""Event-located integration of the drive over one communication step, in plain Python.
 
-With the default models (dead zone, Coulomb friction) the drive is piecewise
-affine: inside one *mode* ``y' = A·y + B·[u_r, M_load, 1]`` and the exact
-solution is a matrix exponential. A mode is a pair
+With the default models (dead zone, Coulomb friction) the drive is piecewise affine: inside
+one *mode* ``y' = A·y + B·[u_r, M_load, 1]`` and the exact solution is a matrix exponential. A
+mode is a pair
 
-* ``contact``: +1 / −1 shaft in contact on the positive / negative side,
-  0 inside the gap, +2 / −2 beyond the gap but with the damped torque clamped
-  at zero (only with ``d_shaft > 0``); ``None`` for the smooth shaft;
-* ``friction``: +1 / −1 load sliding forwards / backwards, 0 load stuck;
-  ``None`` for the smooth friction.
+* ``contact``: +1 / −1 shaft in contact on the positive / negative side, 0 inside the gap,
+  +2 / −2 beyond the gap but with the damped torque clamped at zero (only with
+  ``d_shaft > 0``); ``None`` for the smooth shaft;
+* ``friction``: +1 / −1 load sliding forwards / backwards, 0 load stuck; ``None`` for the
+  smooth friction.
 
-Each mode holds while its *guards* (affine in y for the defaults) stay >= 0:
-contact at ``|x2| = δ``, a zero of ω2, and ``|Ts − M_load| = α`` for stick/slip.
-Within a step the guards are checked at the end of each piece and, through
-their rates, for a dip in between; the crossing is located by safeguarded
-Newton iteration on the exact solution and the integration restarts there
-in the mode chosen by :func:`select_mode`. The result does not depend on the
-communication step. With a smooth model the same loop runs on a fixed-step
-RK4 flow (no closed form).
+Each mode holds while its *guards* stay >= 0: contact at ``|x2| = δ``, a zero of ω2, and
+``|Ts − M_load| = α`` for stick/slip. A step is cut into pieces of at most an eighth of the
+shaft's resonance period (a guard then has at most one extremum per piece). At the ends of each
+piece every guard and its rate are checked: a guard past ``-tol`` at the start is an event
+there; one past ``-tol`` at the end, or one whose cubic Hermite estimate dips low in between,
+is searched, by safeguarded Newton iteration along the exact flow, and the integration restarts
+at the crossing in the mode chosen by :func:`select_mode`. The result does not depend on the
+communication step.
 
-Speed (piecewise-affine models). A step costs a few µs of plain Python when
-no event falls inside it, which is the common case at h = 1 ms:
+The flow inside a mode:
 
-* the propagator ``[Φ, Γ] = exp([[A, B], [0, 0]]·τ)`` of each mode is built
-  once per step length τ (and parameter set), by its Taylor series: entries
-  within about an ulp. It is applied in scalar float arithmetic to
-  ``(x2, ω1, 0, ω2)`` and q2 is added back (the drive does not change when
-  both angles turn alike), so that rounding is relative to the twist and not
-  to angles of hundreds of radians; no numpy array is made per step;
-* the guards and their rates are affine in the twist, its rate and ω2 and are
-  evaluated as scalars at both ends of the step, with the checks of
-  :meth:`DriveIntegrator._first_event` (past -tol, Hermite dip);
-* only when a check fires is an event searched, on the Taylor polynomial of
-  the exact flow from the piece's start (degree from a bound of the balanced
-  norm, so that the truncation is below the rounding, see
-  :func:`_taylor_degree`). Guard values and rates along the piece are then
-  scalar polynomials in t, and a Newton step costs about a microsecond
-  instead of a 7×7 matrix exponential; :func:`select_mode` is mirrored in
-  scalars (:meth:`DriveIntegrator._select`, same decisions).
+* piecewise-affine models (the defaults): the propagator ``[Φ, Γ] = exp([[A, B], [0, 0]]·τ)``
+  of each mode, built once per step length τ by its Taylor series, is applied to
+  ``(x2, ω1, 0, ω2)`` and q2 added back (the drive does not change when both angles turn
+  alike, so rounding is relative to the twist and not to angles of hundreds of radians). An
+  event is searched on the Taylor polynomial of the flow from the piece's start, whose degree
+  puts the truncation below the rounding (:func:`_taylor_degree`). The step without event is
+  written out (it is the common case: a few µs);
+* a smooth model: classical RK4 with steps of at most ``RK4_DT`` (no closed form).
 
-The state is kept as a tuple of floats (:attr:`DriveState.x`); the numpy
-array :attr:`DriveState.y` is made only when someone reads it. The smooth
-models run the numpy loop (:meth:`DriveIntegrator._advance_general`).
+``tests/plant_oracle.py`` runs the same automaton on numpy arrays with scipy's exponential;
+the tests compare the two.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
-import numpy as np
-
-from fmu_common.linalg import expm
+from fmu_common.linalg import taylor_expm
+from fmu_common.ode import rk4
 
 from .physics import COULOMB, DEAD_ZONE, DriveParameters, motor_voltage
 
 Mode = tuple[int | None, int | None]
+State4 = tuple[float, float, float, float]
 
 TOL_X = 1e-12  # rad: guard band on positions
 TOL_W = 1e-10  # rad/s: guard band on speeds
@@ -65,129 +55,72 @@ MAX_EVENTS = 10_000  # per communication step; more means a Zeno-like mode chatt
 # Events are located just past the boundary (guard = -tol); mode selection treats a band wider
 # than that as "on the boundary" and decides by the rates.
 BAND = 4.0
-
-
 # The balanced norm of a mode's A times the piece length stays below this, so that the Taylor
 # polynomial of the flow over a piece has modest degree and no cancellation (terms <= e^3).
 TAYLOR_BETA_MAX = 3.0
 _TAYLOR_EPS = 2.0**-60  # relative truncation of the Taylor polynomial (below double rounding)
+# A dip whose cubic Hermite estimate stays above this fraction of the guard's scale is not
+# searched: over a piece (<= 1/8 resonance period) the Hermite error is below 1e-3 of that scale.
+_DIP_MARGIN = 0.05
 
 
 class DriveState:
-    """Continuous state ``y = [q1, ω1, q2, ω2]`` and the discrete mode.
+    """Continuous state ``x = (q1, ω1, q2, ω2)`` [rad, rad/s, rad, rad/s] and the discrete mode.
 
-    Immutable by convention. The state is stored as the tuple of floats :attr:`x`;
-    :attr:`y` is the same as a read-only numpy array, made on first access (the
-    integrator itself never needs it, and an array per step costs more than the step).
-    Pickles (FMU state) as ``(x, mode)`` only.
+    Immutable by convention; pickles (FMU state) as ``(x, mode)``.
     """
 
-    __slots__ = ("x", "mode", "_y")
+    __slots__ = ("x", "mode")
 
     def __init__(self, y: Iterable[float], mode: Mode) -> None:
         x = tuple(float(v) for v in y)
         if len(x) != 4:
             raise ValueError(f"DriveState needs 4 state values [q1, ω1, q2, ω2], got {len(x)}")
-        self.x: tuple[float, float, float, float] = x  # type: ignore[assignment]
+        self.x: State4 = x  # type: ignore[assignment]
         self.mode: Mode = mode
-        self._y: np.ndarray | None = None
-
-    @property
-    def y(self) -> np.ndarray:
-        """``[q1, ω1, q2, ω2]`` as a read-only float array (copy it to modify)."""
-        y = self._y
-        if y is None:
-            y = np.array(self.x)
-            y.flags.writeable = False
-            self._y = y
-        return y
 
     def __reduce__(self) -> tuple[type, tuple]:
         return (DriveState, (self.x, self.mode))
 
     def __repr__(self) -> str:
-        return f"DriveState(y={list(self.x)!r}, mode={self.mode!r})"
+        return f"DriveState(x={self.x!r}, mode={self.mode!r})"
 
 
 _new_object = object.__new__
 
 
-def _state(x: tuple[float, float, float, float], mode: Mode) -> DriveState:
+def _state(x: State4, mode: Mode) -> DriveState:
     """A DriveState from a tuple of floats, without the checks of the constructor (hot path)."""
     s = _new_object(DriveState)
     s.x = x
     s.mode = mode
-    s._y = None
     return s
 
 
-def _shaft(y: np.ndarray, contact: int | None, p: DriveParameters) -> tuple[float, np.ndarray]:
-    """Shaft torque in ``contact`` mode and its gradient with respect to y."""
-    x2, x3 = y[0] - y[2], y[1] - y[3]
+# ---------------------------------------------------------------------------------------- the model
+def shaft_in_mode(contact: int | None, x2: float, x3: float, p: DriveParameters) -> tuple[float, float]:
+    """Shaft torque [N·m] in ``contact`` mode, and its slope in the twist dTs/dx2 [N·m/rad].
+
+    (Its slope in the twist rate is ``d_shaft`` in contact and under the smooth shaft, else 0.)
+    """
     if contact is None:
-        sech2 = 1.0 - math.tanh(p.a * x2) ** 2
-        k = p.C * (1.0 - p.a * p.delta * sech2)
-        grad = np.array([k, p.d_shaft, -k, -p.d_shaft])
-        return p.C * (x2 - p.delta * math.tanh(p.a * x2)) + p.d_shaft * x3, grad
-    if contact in (1, -1):
-        grad = np.array([p.C, p.d_shaft, -p.C, -p.d_shaft])
-        return p.C * (x2 - contact * p.delta) + p.d_shaft * x3, grad
-    return 0.0, np.zeros(4)
+        ta = math.tanh(p.a * x2)
+        return p.C * (x2 - p.delta * ta) + p.d_shaft * x3, p.C * (1.0 - p.a * p.delta * (1.0 - ta * ta))
+    if contact == 1 or contact == -1:
+        return p.C * (x2 - contact * p.delta) + p.d_shaft * x3, p.C
+    return 0.0, 0.0
 
 
-def mode_rhs(y: np.ndarray, mode: Mode, u_r: float, M_load: float, p: DriveParameters) -> np.ndarray:
-    """dy/dt in a given mode [rad/s, rad/s², rad/s, rad/s²]."""
+def mode_rhs(mode: Mode, q1: float, w1: float, q2: float, w2: float, u_r: float, M_load: float,
+             p: DriveParameters) -> State4:
+    """dy/dt in ``mode`` at ``y = (q1, ω1, q2, ω2)`` with motor voltage ``u_r`` [V] [rad/s, rad/s², rad/s, rad/s²]."""
     contact, friction = mode
-    Ts, _ = _shaft(y, contact, p)
-    w1, w2 = y[1], y[3]
+    Ts = shaft_in_mode(contact, q1 - q2, w1 - w2, p)[0] if contact != 0 else 0.0
     dw1 = (p.km * (u_r - p.ke * w1) / p.R - Ts) / p.J1
     if friction == 0:
-        return np.array([w1, dw1, 0.0, 0.0])
-    if friction is None:
-        Mf = p.alpha * math.tanh(p.b * w2)
-    else:
-        Mf = friction * p.alpha
-    return np.array([w1, dw1, w2, (Ts - Mf - p.d_load * w2 - M_load) / p.J2])
-
-
-def guards(y: np.ndarray, mode: Mode, M_load: float, p: DriveParameters) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Guard values (a mode holds while all are >= 0), their gradients, and tolerances."""
-    contact, friction = mode
-    rows: list[np.ndarray] = []
-    vals: list[float] = []
-    tols: list[float] = []
-    x2 = y[0] - y[2]
-    e2 = np.array([1.0, 0.0, -1.0, 0.0])
-    if contact is not None:
-        d = p.delta
-        if contact == 0:
-            vals += [d - x2, x2 + d]
-            rows += [-e2, e2]
-            tols += [TOL_X, TOL_X]
-        else:
-            side = 1 if contact > 0 else -1
-            vals.append(side * x2 - d)
-            rows.append(side * e2)
-            tols.append(TOL_X)
-            if p.d_shaft > 0:
-                raw, grad = _shaft(y, side, p)
-                sign = side if abs(contact) == 1 else -side  # contact: torque on its side; clamped: opposite
-                vals.append(sign * raw)
-                rows.append(sign * grad)
-                tols.append(TOL_T)
-    if friction in (1, -1):
-        vals.append(friction * y[3])
-        rows.append(np.array([0.0, 0.0, 0.0, float(friction)]))
-        tols.append(TOL_W)
-    elif friction == 0:
-        Ts, grad = _shaft(y, contact, p)
-        net = Ts - M_load
-        vals += [p.alpha - net, p.alpha + net]
-        rows += [-grad, grad]
-        tols += [TOL_T, TOL_T]
-    if not vals:
-        return np.zeros(0), np.zeros((0, 4)), np.zeros(0)
-    return np.array(vals), np.array(rows), np.array(tols)
+        return w1, dw1, 0.0, 0.0
+    Mf = p.alpha * math.tanh(p.b * w2) if friction is None else friction * p.alpha
+    return w1, dw1, w2, (Ts - Mf - p.d_load * w2 - M_load) / p.J2
 
 
 def _leaving(value: float, rate: float, accel: float, tol: float) -> bool:
@@ -201,16 +134,17 @@ def _leaving(value: float, rate: float, accel: float, tol: float) -> bool:
     return accel > 0.0
 
 
-def select_mode(y: np.ndarray, u_r: float, M_load: float, p: DriveParameters) -> tuple[Mode, np.ndarray]:
-    """Mode valid at ``y``, using rates to decide on a boundary; returns the (snapped) state.
+def select_mode(q1: float, w1: float, q2: float, w2: float, u_r: float, M_load: float,
+                p: DriveParameters) -> tuple[Mode, State4]:
+    """Mode valid at ``y = (q1, ω1, q2, ω2)``, using rates to decide on a boundary; returns the (snapped) state.
 
     On entering stick the load speed is set to exactly zero.
     """
-    y = np.array(y, dtype=float)
-    x2, x3 = y[0] - y[2], y[1] - y[3]
+    x2, x3 = q1 - q2, w1 - w2
+    coulomb = p.friction_model == COULOMB
     # Rate of x3 with the shaft open: decides the side when x2 sits on ±δ with x3 = 0.
-    guess = None if p.friction_model != COULOMB else (0 if abs(y[3]) <= BAND * TOL_W else int(np.sign(y[3])))
-    free = mode_rhs(y, (0, guess), u_r, M_load, p)
+    guess = (0 if abs(w2) <= BAND * TOL_W else (1 if w2 > 0 else -1)) if coulomb else None
+    free = mode_rhs((0, guess), q1, w1, q2, w2, u_r, M_load, p)
     dx3 = free[1] - free[3]
 
     contact: int | None = None
@@ -227,54 +161,57 @@ def select_mode(y: np.ndarray, u_r: float, M_load: float, p: DriveParameters) ->
                 break
 
     friction: int | None = None
-    if p.friction_model == COULOMB:
-        if y[3] > BAND * TOL_W:
+    if coulomb:
+        if w2 > BAND * TOL_W:
             friction = 1
-        elif y[3] < -BAND * TOL_W:
+        elif w2 < -BAND * TOL_W:
             friction = -1
         else:
-            Ts, grad = _shaft(y, contact, p)
+            Ts, slope = shaft_in_mode(contact, x2, x3, p)
+            damping = p.d_shaft if contact is None or contact == 1 or contact == -1 else 0.0
+            stuck = mode_rhs((contact, 0), q1, w1, q2, w2, u_r, M_load, p)
+            stuck_rate = slope * stuck[0] + damping * stuck[1]  # dTs/dt; the load's rates are 0 when stuck
             net = Ts - M_load
-            stuck_rate = grad @ mode_rhs(y, (contact, 0), u_r, M_load, p)
             direction = 1 if net > 0 or (net == 0 and stuck_rate > 0) else -1
             if _leaving(direction * net - p.alpha, direction * stuck_rate, 0.0, BAND * TOL_T):
                 friction = direction
             else:
                 friction = 0
-                y[3] = 0.0
-    return (contact, friction), y
+                w2 = 0.0
+    return (contact, friction), (q1, w1, q2, w2)
 
 
-# A dip whose cubic Hermite estimate stays above this fraction of the guard's scale is not
-# searched: over a piece (<= 1/8 resonance period) the Hermite error is below 1e-3 of that scale.
-_DIP_MARGIN = 0.05
+# ---------------------------------------------------------------------------------------- guards
+def guards(mode: Mode, q1: float, w1: float, q2: float, w2: float, f: State4, M_load: float,
+           p: DriveParameters) -> list[tuple[float, float, float]]:
+    """``(value, rate, tol)`` of each guard of ``mode`` at ``y`` (whose derivative is ``f``).
 
+    A mode holds while all its guards are >= 0. The piecewise-affine modes use the same guards
+    in the scalar form of :func:`_affine_guards`.
+    """
+    contact, friction = mode
+    x2, x3 = q1 - q2, w1 - w2
+    dx2, dx3 = f[0] - f[2], f[1] - f[3]
+    out = []
+    if contact is not None:
+        if contact == 0:
+            out += [(p.delta - x2, -dx2, TOL_X), (x2 + p.delta, dx2, TOL_X)]
+        else:
+            side = 1 if contact > 0 else -1
+            out.append((side * x2 - p.delta, side * dx2, TOL_X))
+            if p.d_shaft > 0:
+                raw = p.C * (x2 - side * p.delta) + p.d_shaft * x3
+                sign = side if abs(contact) == 1 else -side  # contact: torque on its side; clamped: opposite
+                out.append((sign * raw, sign * (p.C * dx2 + p.d_shaft * dx3), TOL_T))
+    if friction == 1 or friction == -1:
+        out.append((friction * w2, friction * f[3], TOL_W))
+    elif friction == 0:
+        Ts, slope = shaft_in_mode(contact, x2, x3, p)
+        damping = p.d_shaft if contact is None or contact == 1 or contact == -1 else 0.0
+        net, rate = Ts - M_load, slope * dx2 + damping * dx3
+        out += [(p.alpha - net, -rate, TOL_T), (p.alpha + net, rate, TOL_T)]
+    return out
 
-def _hermite_min(g0: float, g1: float, r0: float, r1: float, tau: float) -> float:
-    """Minimum over [0, tau] of the cubic with values g0, g1 and slopes r0, r1 at the ends."""
-    # p(s) = h00 g0 + h10 tau r0 + h01 g1 + h11 tau r1, s in [0, 1]; p'(s) = A s^2 + B s + C
-    A = 6.0 * g0 + 3.0 * tau * r0 - 6.0 * g1 + 3.0 * tau * r1
-    B = -6.0 * g0 - 4.0 * tau * r0 + 6.0 * g1 - 2.0 * tau * r1
-    C = tau * r0
-    roots = []
-    if abs(A) > 1e-300:
-        disc = B * B - 4.0 * A * C
-        if disc >= 0.0:
-            q = math.sqrt(disc)
-            roots = [(-B - q) / (2.0 * A), (-B + q) / (2.0 * A)]
-    elif abs(B) > 1e-300:
-        roots = [-C / B]
-    best = min(g0, g1)
-    for sr in roots:
-        if 0.0 < sr < 1.0:
-            s2, s3 = sr * sr, sr * sr * sr
-            value = ((2 * s3 - 3 * s2 + 1) * g0 + (s3 - 2 * s2 + sr) * tau * r0 + (-2 * s3 + 3 * s2) * g1
-                     + (s3 - s2) * tau * r1)
-            best = min(best, value)
-    return best
-
-
-# -- piecewise-affine models: scalar building blocks of the fast integrator
 
 # A guard of an affine mode as ``(a2, a3, aw, c0, cM, tol)``: its value is
 # ``a2·x2 + a3·x3 + aw·ω2 + c0 + cM·M_load`` (x2 = q1 − q2, x3 = ω1 − ω2) and its rate
@@ -307,10 +244,92 @@ def _affine_guards(mode: Mode, p: DriveParameters) -> tuple[Guard, ...]:
     return tuple(out)
 
 
-def _balanced_norm(A: np.ndarray, s: float) -> float:
-    """∞-norm of D⁻¹·A·D with D = diag(1, s, 1, s): speeds in units of s, a bound on the flow's growth rate."""
-    d = np.array([1.0, s, 1.0, s])
-    return float(np.max(np.sum(np.abs(A) * d[None, :] / d[:, None], axis=1)))
+def _hermite_min(g0: float, g1: float, r0: float, r1: float, tau: float) -> float:
+    """Minimum over [0, tau] of the cubic with values g0, g1 and slopes r0, r1 at the ends."""
+    # p(s) = h00 g0 + h10 tau r0 + h01 g1 + h11 tau r1, s in [0, 1]; p'(s) = A s^2 + B s + C
+    A = 6.0 * g0 + 3.0 * tau * r0 - 6.0 * g1 + 3.0 * tau * r1
+    B = -6.0 * g0 - 4.0 * tau * r0 + 6.0 * g1 - 2.0 * tau * r1
+    C = tau * r0
+    roots = []
+    if abs(A) > 1e-300:
+        disc = B * B - 4.0 * A * C
+        if disc >= 0.0:
+            q = math.sqrt(disc)
+            roots = [(-B - q) / (2.0 * A), (-B + q) / (2.0 * A)]
+    elif abs(B) > 1e-300:
+        roots = [-C / B]
+    best = min(g0, g1)
+    for sr in roots:
+        if 0.0 < sr < 1.0:
+            s2, s3 = sr * sr, sr * sr * sr
+            value = ((2 * s3 - 3 * s2 + 1) * g0 + (s3 - 2 * s2 + sr) * tau * r0 + (-2 * s3 + 3 * s2) * g1
+                     + (s3 - s2) * tau * r1)
+            best = min(best, value)
+    return best
+
+
+def _dips(g0: float, g1: float, r0: float, r1: float, tau: float) -> bool:
+    """Whether a guard inside at both ends of a piece (falling, then rising) may turn low enough to cross."""
+    return _hermite_min(g0, g1, r0, r1, tau) < _DIP_MARGIN * (abs(g0) + abs(g1) + (abs(r0) + abs(r1)) * tau)
+
+
+def _root(fun: Callable[[float], tuple[float, float | None]], lo: float, hi: float, xtol: float) -> float:
+    """Zero of ``fun`` in [lo, hi] with fun(lo) > 0 >= fun(hi), to ``xtol``; returns a point with fun <= 0.
+
+    ``fun`` returns ``(f, df)``; Newton steps where df is known, bisection otherwise or when a
+    Newton step leaves the bracket. A converged Newton step is pushed 0.9·xtol past the root, so
+    the bracket closes at the next evaluation (without it, convergence on the side fun > 0 could
+    only shrink the bracket by bisection towards the far end: ~40 more evaluations).
+    """
+    t = hi
+    f, df = fun(t)
+    for _ in range(200):
+        if f > 0:
+            lo = t
+        else:
+            hi = t
+        if hi - lo <= xtol:
+            break
+        t_new = t - f / df if df else 0.5 * (lo + hi)
+        if df and abs(t_new - t) < 0.5 * xtol:
+            t_new = t + 0.9 * xtol if f > 0 else t - 0.9 * xtol
+        if not lo < t_new < hi:
+            t_new = 0.5 * (lo + hi)
+        t = t_new
+        f, df = fun(t)
+    return hi
+
+
+def _crossing(along: Callable[[float], tuple[float, float]], g1: float, dips: bool, tau: float,
+              tol: float) -> float | None:
+    """When a guard, ``along(t) -> (value, rate)`` over [0, tau], first reaches ``-tol``; None if it does not.
+
+    ``g1`` is its value at ``tau``; ``dips`` says whether it may dip below in between (both
+    ends inside): then its minimum is found first.
+    """
+    hi = None
+    if g1 < -tol:
+        hi = tau
+    elif dips:
+        t_min = _root(lambda t: (-along(t)[1], None), 0.0, tau, 1e-9 * tau)
+        if along(t_min)[0] < -tol:
+            hi = t_min
+    if hi is None:
+        return None
+
+    def shifted(t: float) -> tuple[float, float]:
+        g, r = along(t)
+        return g + tol, r
+
+    # Located just past the boundary (g = -tol), so that the next mode starts inside.
+    return _root(shifted, 0.0, hi, 1e-15 + 4e-16 * hi)
+
+
+# ---------------------------------------------------------------------------------------- affine modes
+def _balanced_norm(A: tuple[float, ...], s: float) -> float:
+    """∞-norm of D⁻¹·A·D, D = diag(1, s, 1, s), A row-major 4×4: speeds in units of s, a bound on the flow's growth."""
+    d = (1.0, s, 1.0, s)
+    return max(sum(abs(A[4 * i + j]) * d[j] / d[i] for j in range(4)) for i in range(4))
 
 
 def _taylor_degree(beta: float) -> int:
@@ -323,20 +342,26 @@ def _taylor_degree(beta: float) -> int:
 
 
 class _AffineMode:
-    """What the fast integrator keeps per mode: A, the guards, and the propagators per step length."""
+    """What the integrator keeps per affine mode: A, B, the guards, and the propagators per step length."""
 
-    __slots__ = ("mode", "contact", "friction", "A", "guards", "norm", "props", "has_Ts", "cd", "Mf",
+    __slots__ = ("mode", "contact", "friction", "A", "B", "guards", "norm", "props", "has_Ts", "cd", "Mf",
                  "x_guards", "w_guard", "w_sign", "w_tol", "t_guards", "needs_dw1")
 
-    def __init__(self, mode: Mode, A: np.ndarray, p: DriveParameters, s: float) -> None:
+    def __init__(self, mode: Mode, p: DriveParameters, s: float) -> None:
         self.mode = mode
         self.contact, self.friction = mode
+        # A and B read off mode_rhs (one source of truth): columns of y' at unit states and inputs.
+        f0 = mode_rhs(mode, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, p)
+        cols = [mode_rhs(mode, *(float(i == j) for i in range(4)), 0.0, 0.0, p) for j in range(4)]
+        self.A: tuple[float, ...] = tuple(cols[j][i] - f0[i] for i in range(4) for j in range(4))
+        u_col = mode_rhs(mode, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, p)
+        m_col = mode_rhs(mode, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, p)
+        self.B: tuple[float, ...] = tuple(v for i in range(4) for v in (u_col[i] - f0[i], m_col[i] - f0[i], f0[i]))
+        assert self.A[0:4] == (0.0, 1.0, 0.0, 0.0) and self.A[8:12] == (0.0, 0.0, 0.0, float(self.friction != 0))
         # For the inlined mode_rhs: Ts = C·(x2 − cd) + d_shaft·x3 in contact, Mf = friction·α.
         self.has_Ts = self.contact in (1, -1)
         self.cd = self.contact * p.delta
         self.Mf = self.friction * p.alpha
-        self.A: tuple[float, ...] = tuple(A.ravel().tolist())
-        assert self.A[0:4] == (0.0, 1.0, 0.0, 0.0) and self.A[8:12] == (0.0, 0.0, 0.0, float(self.friction != 0))
         self.guards = _affine_guards(mode, p)
         # The same guards sorted by what they read, for the step without event (terms with a zero
         # coefficient left out: same values). On the twist only: (a2, c0, tol, guard); on ω2 only
@@ -350,7 +375,7 @@ class _AffineMode:
         self.w_sign, self.w_tol = (self.w_guard[2], self.w_guard[5]) if self.w_guard else (0.0, 0.0)
         self.t_guards = tuple((g[0], g[1], g[3], g[4], g[5], g) for gs in kinds.values() for g in gs)
         self.needs_dw1 = any(g[1] != 0.0 for g in self.guards)
-        self.norm = _balanced_norm(A, s)
+        self.norm = _balanced_norm(self.A, s)
         # τ -> (Φ row-major, Γ row-major) as 28 floats; [Φ, Γ] = expm([[A, B], [0, 0]]·τ)
         self.props: dict[float, tuple[float, ...]] = {}
 
@@ -369,16 +394,10 @@ class DriveIntegrator:
         # so a guard has at most one extremum per piece.
         w_res = math.sqrt(p.C * (1.0 / p.J1 + 1.0 / p.J2))
         self.piece = 0.25 * math.pi / w_res
-        self._affine: dict[Mode, tuple[np.ndarray, np.ndarray]] = {}
-        self._flows: dict[tuple[Mode, float], tuple[np.ndarray, np.ndarray]] = {}
-        self._fast = p.affine
-        if self._fast:
+        self._affine = p.affine
+        if self._affine:
             self._w_res = w_res
             self._modes: dict[Mode, _AffineMode] = {}
-            # Parameters read once, as plain floats, for the scalar code.
-            self._C, self._delta, self._alpha = p.C, p.delta, p.alpha
-            self._km, self._ke, self._R, self._J1, self._J2 = p.km, p.ke, p.R, p.J1, p.J2
-            self._ka, self._u_max, self._d_shaft, self._d_load = p.ka, p.u_max, p.d_shaft, p.d_load
             self._consts = (p.C, p.km, p.ke, p.R, p.J1, p.J2, p.d_shaft, p.d_load)
             # The event search uses the Taylor polynomial of the flow over a piece: keep its
             # degree modest. With the project's rig this bound is far from active (β ≈ 1.1).
@@ -386,203 +405,43 @@ class DriveIntegrator:
             top = max(self._mode(m).norm for m in ((c, f) for c in contacts for f in (0, 1, -1)))
             self.piece = min(self.piece, TAYLOR_BETA_MAX / top)
 
-    # -- flows
-    def _system(self, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
-        """A and B of an affine mode, read off :func:`mode_rhs` (one source of truth)."""
-        if mode not in self._affine:
-            zero = np.zeros(4)
-            f0 = mode_rhs(zero, mode, 0.0, 0.0, self.p)
-            A = np.column_stack([mode_rhs(np.eye(4)[j], mode, 0.0, 0.0, self.p) - f0 for j in range(4)])
-            B = np.column_stack(
-                [mode_rhs(zero, mode, 1.0, 0.0, self.p) - f0, mode_rhs(zero, mode, 0.0, 1.0, self.p) - f0, f0]
-            )
-            self._affine[mode] = (A, B)
-        return self._affine[mode]
+    # -- public
+    def initial_state(self, y0: Iterable[float], u_a: float, M_load: float) -> DriveState:
+        """The state at ``y0 = (q1, ω1, q2, ω2)`` with its mode selected for the given inputs."""
+        q1, w1, q2, w2 = (float(v) for v in y0)
+        mode, x = select_mode(q1, w1, q2, w2, motor_voltage(u_a, self.p), M_load, self.p)
+        return _state(x, mode)
 
-    def _exact(self, mode: Mode, tau: float) -> tuple[np.ndarray, np.ndarray]:
-        A, B = self._system(mode)
-        M = np.zeros((7, 7))
-        M[:4, :4] = A * tau
-        M[:4, 4:] = B * tau
-        E = expm(M)
-        return E[:4, :4], E[:4, 4:]
+    def advance(self, state: DriveState, u_a: float, M_load: float, h: float) -> tuple[DriveState, int]:
+        """State after ``h`` seconds with ``u_a`` [V] and ``M_load`` [N·m] held; also the number of events."""
+        if self._affine:
+            return self._advance_affine(state, u_a, M_load, h)
+        return self._advance_smooth(state, u_a, M_load, h)
 
-    def flow(self, y: np.ndarray, mode: Mode, tau: float, w: np.ndarray, cached: bool = False) -> np.ndarray:
-        """State after ``tau`` seconds in ``mode`` with inputs ``w = [u_r, M_load, 1]``."""
-        if self.p.affine:
-            if cached:
-                key = (mode, tau)
-                if key not in self._flows:
-                    if len(self._flows) > 256:
-                        self._flows.clear()
-                    self._flows[key] = self._exact(mode, tau)
-                Phi, G = self._flows[key]
-            else:
-                Phi, G = self._exact(mode, tau)
-            return Phi @ y + G @ w
-        n = max(1, math.ceil(tau / RK4_DT - 1e-9))
-        dt = tau / n
-        u_r, M_load = w[0], w[1]
-        p = self.p
-        for _ in range(n):
-            k1 = mode_rhs(y, mode, u_r, M_load, p)
-            k2 = mode_rhs(y + 0.5 * dt * k1, mode, u_r, M_load, p)
-            k3 = mode_rhs(y + 0.5 * dt * k2, mode, u_r, M_load, p)
-            k4 = mode_rhs(y + dt * k3, mode, u_r, M_load, p)
-            y = y + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        return y
-
-    # -- event location (general models: numpy, any flow)
-    def _guard_at(self, y0: np.ndarray, mode: Mode, tau: float, w: np.ndarray, i: int) -> tuple[float, float]:
-        """Guard i and its rate at ``tau`` seconds into the piece."""
-        y = self.flow(y0, mode, tau, w)
-        g, rows, _ = guards(y, mode, w[1], self.p)
-        return g[i], rows[i] @ mode_rhs(y, mode, w[0], w[1], self.p)
-
-    @staticmethod
-    def _root(fun, lo: float, hi: float, xtol: float, closing: bool = False) -> float:
-        """Zero of ``fun`` in [lo, hi] with fun(lo) > 0 >= fun(hi), to ``xtol``; returns a point with fun <= 0.
-
-        ``fun`` returns ``(f, df)``; Newton steps where df is known, bisection otherwise
-        or when a Newton step leaves the bracket. With ``closing``, a converged Newton step is
-        pushed 0.9·xtol past the root, so the bracket closes at the next evaluation (without
-        it, convergence on the side fun > 0 can only shrink the bracket by bisection towards
-        the far end: ~40 more evaluations).
-        """
-        t = hi
-        f, df = fun(t)
-        for _ in range(200):
-            if f > 0:
-                lo = t
-            else:
-                hi = t
-            if hi - lo <= xtol:
-                break
-            t_new = t - f / df if df else 0.5 * (lo + hi)
-            if closing and df and abs(t_new - t) < 0.5 * xtol:
-                t_new = t + 0.9 * xtol if f > 0 else t - 0.9 * xtol
-            if not lo < t_new < hi:
-                t_new = 0.5 * (lo + hi)
-            t = t_new
-            f, df = fun(t)
-        return hi
-
-    def _first_event(self, y0: np.ndarray, y1: np.ndarray, mode: Mode, tau: float, w: np.ndarray) -> float | None:
-        """Time of the first guard crossing in [0, tau], or None."""
-        p = self.p
-        g0, rows0, tols = guards(y0, mode, w[1], p)
-        if g0.size == 0:
-            return None
-        g1, rows1, _ = guards(y1, mode, w[1], p)
-        r0 = rows0 @ mode_rhs(y0, mode, w[0], w[1], p)
-        r1 = rows1 @ mode_rhs(y1, mode, w[0], w[1], p)
-        best: float | None = None
-        for i in range(g0.size):
-            if g0[i] < -tols[i]:
-                return 0.0
-            hi = None
-            if g1[i] < -tols[i]:
-                hi = tau
-            elif r0[i] < 0.0 < r1[i] and _hermite_min(g0[i], g1[i], r0[i], r1[i], tau) < _DIP_MARGIN * (
-                    abs(g0[i]) + abs(g1[i]) + (abs(r0[i]) + abs(r1[i])) * tau):
-                # Both ends are inside but the guard turns low enough to maybe cross: find its minimum.
-                def rate(t: float, i: int = i) -> tuple[float, None]:
-                    return -self._guard_at(y0, mode, t, w, i)[1], None
-
-                t_min = self._root(rate, 0.0, tau, 1e-9 * tau)
-                if self._guard_at(y0, mode, t_min, w, i)[0] < -tols[i]:
-                    hi = t_min
-            if hi is None or (best is not None and best <= 0.0):
-                continue
-
-            # Locate g = -tol (just past the boundary), so that the next mode starts inside.
-            def shifted(t: float, i: int = i) -> tuple[float, float]:
-                g, r = self._guard_at(y0, mode, t, w, i)
-                return g + tols[i], r
-
-            t_i = self._root(shifted, 0.0, hi, 1e-15 + 4e-16 * hi)
-            best = t_i if best is None else min(best, t_i)
-        return best
-
-    # -- piecewise-affine models: scalar fast path
+    # -- affine modes: the exact flow
     def _mode(self, mode: Mode) -> _AffineMode:
         md = self._modes.get(mode)
         if md is None:
-            md = self._modes[mode] = _AffineMode(mode, self._system(mode)[0], self.p, self._w_res)
+            md = self._modes[mode] = _AffineMode(mode, self.p, self._w_res)
         return md
 
     def _propagator(self, md: _AffineMode, tau: float) -> tuple[float, ...]:
         """[Φ, Γ] = expm([[A, B], [0, 0]]·tau) of ``md`` as 28 floats (Φ, then Γ, row-major).
 
-        Taylor series in Horner form, without scaling and squaring: tau <= piece keeps the
-        balanced norm below TAYLOR_BETA_MAX, and the entries come out within a few ulp
-        (:func:`expm`'s squarings leave up to ~1e-14 relative, which a fixed step repeats).
+        The Taylor series without scaling and squaring: tau <= piece keeps the balanced norm
+        below TAYLOR_BETA_MAX, and the entries come out within an ulp or two.
         """
         if len(md.props) > 64:  # e.g. a host with a new step size on every step; values do not depend on it
             md.props.clear()
-        A, B = self._system(md.mode)
-        M = np.zeros((7, 7))
-        M[:4, :4] = A * tau
-        M[:4, 4:] = B * tau
-        eye = np.eye(7)
-        E = eye
-        for k in range(_taylor_degree(md.norm * tau) + 2, 0, -1):
-            E = eye + (M @ E) / k
-        prop = md.props[tau] = tuple(E[:4, :4].ravel().tolist() + E[:4, 4:].ravel().tolist())
+        M = [[0.0] * 7 for _ in range(7)]
+        for i in range(4):
+            M[i][:4] = [a * tau for a in md.A[4 * i:4 * i + 4]]
+            M[i][4:] = [b * tau for b in md.B[3 * i:3 * i + 3]]
+        E = taylor_expm(M, _taylor_degree(md.norm * tau) + 2)
+        prop = md.props[tau] = tuple([v for row in E[:4] for v in row[:4]] + [v for row in E[:4] for v in row[4:]])
         return prop
 
-    def _rhs(self, contact: int, friction: int, q1: float, w1: float, q2: float, w2: float, u_r: float,
-             M_load: float) -> tuple[float, float, float, float]:
-        """:func:`mode_rhs` of an affine mode in scalars (same operations, same results)."""
-        if contact == 1 or contact == -1:
-            Ts = self._C * ((q1 - q2) - contact * self._delta) + self._d_shaft * (w1 - w2)
-        else:
-            Ts = 0.0
-        dw1 = (self._km * (u_r - self._ke * w1) / self._R - Ts) / self._J1
-        if friction == 0:
-            return w1, dw1, 0.0, 0.0
-        return w1, dw1, w2, (Ts - friction * self._alpha - self._d_load * w2 - M_load) / self._J2
-
-    def _select(self, q1: float, w1: float, q2: float, w2: float, u_r: float,
-                M_load: float) -> tuple[Mode, tuple[float, float, float, float]]:
-        """:func:`select_mode` for the affine models, in scalars (same decisions, same snapped state)."""
-        C, delta, alpha, d_shaft = self._C, self._delta, self._alpha, self._d_shaft
-        x2, x3 = q1 - q2, w1 - w2
-        guess = 0 if abs(w2) <= BAND * TOL_W else (1 if w2 > 0 else -1)
-        free = self._rhs(0, guess, q1, w1, q2, w2, u_r, M_load)
-        dx3 = free[1] - free[3]
-        contact = 0
-        for side in (1, -1):
-            if _leaving(side * x2 - delta, side * x3, side * dx3, BAND * TOL_X):
-                contact = side
-                if d_shaft > 0:
-                    raw = C * (x2 - side * delta) + d_shaft * x3
-                    rate = C * x3 + d_shaft * dx3
-                    if not _leaving(side * raw, side * rate, 0.0, BAND * TOL_T):
-                        contact = 2 * side
-                break
-        if w2 > BAND * TOL_W:
-            friction = 1
-        elif w2 < -BAND * TOL_W:
-            friction = -1
-        else:
-            if contact == 1 or contact == -1:
-                Ts = C * (x2 - contact * delta) + d_shaft * x3
-                stuck = self._rhs(contact, 0, q1, w1, q2, w2, u_r, M_load)
-                stuck_rate = C * stuck[0] + d_shaft * stuck[1]  # grad·rhs; rhs[2] = rhs[3] = 0 when stuck
-            else:
-                Ts = stuck_rate = 0.0
-            net = Ts - M_load
-            direction = 1 if net > 0 or (net == 0 and stuck_rate > 0) else -1
-            if _leaving(direction * net - alpha, direction * stuck_rate, 0.0, BAND * TOL_T):
-                friction = direction
-            else:
-                friction = 0
-                w2 = 0.0
-        return (contact, friction), (q1, w1, q2, w2)
-
-    def _taylor(self, md: _AffineMode, x: tuple[float, ...], f: tuple[float, ...],
-                tau: float) -> tuple[list[float], ...]:
+    def _taylor(self, md: _AffineMode, f: tuple[float, ...], tau: float) -> tuple[list[float], ...]:
         """Coefficients of the exact flow ``y(t) = x + Σ_{k=1..n} c_k·t^k`` over [0, tau], highest first.
 
         c_k = A^(k−1)·f / k! with f = y'(0) (the inputs enter only through f). The degree
@@ -608,8 +467,7 @@ class DriveIntegrator:
         return c0, c1, c2, c3
 
     @staticmethod
-    def _taylor_state(coeffs: tuple[list[float], ...], x: tuple[float, ...],
-                      t: float) -> tuple[float, float, float, float]:
+    def _taylor_state(coeffs: tuple[list[float], ...], x: tuple[float, ...], t: float) -> State4:
         out = []
         for c, x0 in zip(coeffs, x, strict=True):
             s = 0.0
@@ -621,88 +479,56 @@ class DriveIntegrator:
     def _locate(self, md: _AffineMode, x: tuple[float, ...], f: tuple[float, ...], tau: float,
                 found: list[tuple[Guard, float, float, float, float]],
                 coeffs: tuple[list[float], ...] | None) -> tuple[float | None, tuple[list[float], ...]]:
-        """Search the guards in ``found`` over [0, tau] as :meth:`_first_event` does, on the Taylor polynomial.
+        """The first crossing over [0, tau] of the guards in ``found`` (or None), and the Taylor coefficients.
 
-        ``found`` lists ``(guard, g0, g1, r0, r1)`` of the guards that end past -tol or may dip.
-        Returns the first crossing (or None) and the Taylor coefficients.
+        ``found`` lists ``(guard, g0, g1, r0, r1)`` of the guards that end past -tol or may dip;
+        each is followed along the Taylor polynomial of the flow.
         """
         if coeffs is None:
-            coeffs = self._taylor(md, x, f, tau)
+            coeffs = self._taylor(md, f, tau)
         c0, c1, c2, c3 = coeffs
         best: float | None = None
         for (a2, a3, aw, _, _, tol), g0, g1, r0, r1 in found:
             # The guard along the piece: g(t) = g0 + Σ d_k t^k, its rate g'(t).
             ds = [a2 * (k0 - k2) + a3 * (k1 - k3) + aw * k3 for k0, k1, k2, k3 in zip(c0, c1, c2, c3, strict=True)]
 
-            def poly(t: float, ds: list[float] = ds, g0: float = g0) -> tuple[float, float]:
+            def along(t: float, ds: list[float] = ds, g0: float = g0) -> tuple[float, float]:
                 s = ds_ = 0.0
                 for d in ds:
                     ds_ = ds_ * t + s
                     s = s * t + d
                 return g0 + s * t, s + ds_ * t
 
-            hi = None
-            if g1 < -tol:
-                hi = tau
-            elif r0 < 0.0 < r1 and _hermite_min(g0, g1, r0, r1, tau) < _DIP_MARGIN * (
-                    abs(g0) + abs(g1) + (abs(r0) + abs(r1)) * tau):
-                def rate(t: float, poly=poly) -> tuple[float, None]:
-                    return -poly(t)[1], None
-
-                t_min = self._root(rate, 0.0, tau, 1e-9 * tau)
-                if poly(t_min)[0] < -tol:
-                    hi = t_min
-            if hi is None:
-                continue
-
-            def shifted(t: float, poly=poly, tol: float = tol) -> tuple[float, float]:
-                g, r = poly(t)
-                return g + tol, r
-
-            t_i = self._root(shifted, 0.0, hi, 1e-15 + 4e-16 * hi, closing=True)
-            best = t_i if best is None else min(best, t_i)
+            t_i = _crossing(along, g1, g1 >= -tol and r0 < 0.0 < r1 and _dips(g0, g1, r0, r1, tau), tau, tol)
+            if t_i is not None:
+                best = t_i if best is None else min(best, t_i)
         return best, coeffs
 
     def _reselect_stuck(self, mode: Mode, q1: float, w1: float, q2: float, w2: float, u_r: float,
-                        M_load: float) -> tuple[Mode, tuple[float, float, float, float]]:
+                        M_load: float) -> tuple[Mode, State4]:
         """select_mode at the start of a step in a stick mode: the inputs may free the load.
 
         Shortcut, with the same result, when the state is clearly inside its stick mode
         (outside every band, so select_mode would not look at rates).
         """
+        p = self.p
         c = mode[0]
         x2 = q1 - q2
-        delta = self._delta
-        if w2 == 0.0 and self._d_shaft == 0 and (
+        delta = p.delta
+        if w2 == 0.0 and p.d_shaft == 0 and (
                 (c == 0 and x2 - delta < -BAND * TOL_X and -x2 - delta < -BAND * TOL_X)
                 or ((c == 1 or c == -1) and c * x2 - delta > BAND * TOL_X)):
-            Ts = self._C * (x2 - c * delta) + self._d_shaft * (w1 - w2) if c else 0.0
-            if abs(Ts - M_load) - self._alpha < -BAND * TOL_T:
+            Ts = p.C * (x2 - c * delta) + p.d_shaft * (w1 - w2) if c else 0.0
+            if abs(Ts - M_load) - p.alpha < -BAND * TOL_T:
                 return mode, (q1, w1, q2, 0.0)
-        return self._select(q1, w1, q2, w2, u_r, M_load)
+        return select_mode(q1, w1, q2, w2, u_r, M_load, p)
 
-    # -- public
-    def initial_state(self, y0: np.ndarray, u_a: float, M_load: float) -> DriveState:
-        """The state at ``y0`` with its mode selected for the given inputs."""
-        if self._fast:
-            q1, w1, q2, w2 = (float(v) for v in y0)
-            mode, x = self._select(q1, w1, q2, w2, motor_voltage(u_a, self.p), M_load)
-            return _state(x, mode)
-        mode, y = select_mode(np.asarray(y0, dtype=float), motor_voltage(u_a, self.p), M_load, self.p)
-        return DriveState(y, mode)
-
-    def advance(self, state: DriveState, u_a: float, M_load: float, h: float) -> tuple[DriveState, int]:
-        """State after ``h`` seconds with ``u_a`` and ``M_load`` held; also the number of events."""
-        if not self._fast:
-            return self._advance_general(state, u_a, M_load, h)
-        # Piecewise-affine models, written for the step without event. Same loop as
-        # _advance_general: pieces of at most `piece`, the checks of _first_event at each piece's
-        # ends, a located event and select_mode when one fires; in scalars.
-        u_r = self._ka * u_a  # motor_voltage
-        if u_r > self._u_max:
-            u_r = self._u_max
-        elif u_r < -self._u_max:
-            u_r = -self._u_max
+    def _advance_affine(self, state: DriveState, u_a: float, M_load: float, h: float) -> tuple[DriveState, int]:
+        # Pieces of at most `piece`; at each piece's ends the checks of the module docstring on the
+        # scalar guards; a located event and select_mode when one fires. Written out for the step
+        # without event.
+        p = self.p
+        u_r = motor_voltage(u_a, p)
         q1, w1, q2, w2 = state.x
         mode = state.mode
         if mode[1] == 0:
@@ -719,9 +545,7 @@ class DriveIntegrator:
             f3 = (Ts - md.Mf - dl * w2 - M_load) / J2 if sliding else 0.0
             coeffs = None
             if tau == h or tau == piece:
-                # Fixed step: the cached propagator. The drive does not change when both angles turn
-                # by the same amount, so Φ is applied to (x2, ω1, 0, ω2) and q2 added back: rounding
-                # is then relative to the twist, not to the angles (q1·Φ - q2·Φ lost ~1e-12 per step).
+                # Fixed step: the cached propagator, applied to (x2, ω1, 0, ω2) with q2 added back.
                 (p00, p01, _, p03, p10, p11, _, p13, p20, p21, _, p23, p30, p31, _, p33,
                  g00, g01, g02, g10, g11, g12, g20, g21, g22, g30, g31, g32) = (
                     md.props.get(tau) or self._propagator(md, tau))
@@ -732,13 +556,13 @@ class DriveIntegrator:
                 n4 = (p30 * x2 + p31 * w1 + p33 * w2) + ((g30 * u_r + g31 * M_load) + g32)
             else:
                 f1 = (km * (u_r - ke * w1) / R - Ts) / J1
-                coeffs = self._taylor(md, (q1, w1, q2, w2), (w1, f1, w2 if sliding else 0.0, f3), tau)
+                coeffs = self._taylor(md, (w1, f1, w2 if sliding else 0.0, f3), tau)
                 n1, n2, n3, n4 = self._taylor_state(coeffs, (q1, w1, q2, w2), tau)
             Tse = C * ((n1 - n3) - md.cd) + ds * (n2 - n4) if md.has_Ts else 0.0
             e3 = (Tse - md.Mf - dl * n4 - M_load) / J2 if sliding else 0.0
 
-            # The checks of _first_event on the scalar guards: a guard past -tol at the start is an
-            # event there; one past -tol at the end, or one that may dip between, is searched.
+            # A guard past -tol at the start is an event there; one past -tol at the end, or one
+            # that may dip between, is searched.
             x2a, x2b = q1 - q2, n1 - n3
             dx2a, dx2b = (w1 - w2, n2 - n4) if sliding else (w1, n2)  # dx2 = ω1 − dq2/dt
             at_start = False
@@ -750,16 +574,14 @@ class DriveIntegrator:
                     break
                 g1 = a2 * x2b + c0
                 r0, r1 = a2 * dx2a, a2 * dx2b
-                if g1 < -tol or (r0 < 0.0 < r1 and _hermite_min(g0, g1, r0, r1, tau) < _DIP_MARGIN * (
-                        abs(g0) + abs(g1) + (abs(r0) + abs(r1)) * tau)):
+                if g1 < -tol or (r0 < 0.0 < r1 and _dips(g0, g1, r0, r1, tau)):
                     found = [*(found or ()), (guard, g0, g1, r0, r1)]
             sign = md.w_sign
             if sign and not at_start:
                 g0, g1, r0, r1 = sign * w2, sign * n4, sign * f3, sign * e3
                 if g0 < -md.w_tol:
                     at_start = True
-                elif g1 < -md.w_tol or (r0 < 0.0 < r1 and _hermite_min(g0, g1, r0, r1, tau) < _DIP_MARGIN * (
-                        abs(g0) + abs(g1) + (abs(r0) + abs(r1)) * tau)):
+                elif g1 < -md.w_tol or (r0 < 0.0 < r1 and _dips(g0, g1, r0, r1, tau)):
                     found = [*(found or ()), (md.w_guard, g0, g1, r0, r1)]
             if md.t_guards and not at_start:
                 x3a, x3b = w1 - w2, n2 - n4
@@ -775,8 +597,7 @@ class DriveIntegrator:
                         break
                     g1 = a2 * x2b + a3 * x3b + c0 + cM * M_load
                     r0, r1 = a2 * dx2a + a3 * dx3a, a2 * dx2b + a3 * dx3b
-                    if g1 < -tol or (r0 < 0.0 < r1 and _hermite_min(g0, g1, r0, r1, tau) < _DIP_MARGIN * (
-                            abs(g0) + abs(g1) + (abs(r0) + abs(r1)) * tau)):
+                    if g1 < -tol or (r0 < 0.0 < r1 and _dips(g0, g1, r0, r1, tau)):
                         found = [*(found or ()), (guard, g0, g1, r0, r1)]
 
             if at_start:
@@ -798,37 +619,59 @@ class DriveIntegrator:
                 else:
                     q1, w1, q2, w2 = self._taylor_state(coeffs, (q1, w1, q2, w2), t_event)
             t += t_event
-            mode, (q1, w1, q2, w2) = self._select(q1, w1, q2, w2, u_r, M_load)
+            mode, (q1, w1, q2, w2) = select_mode(q1, w1, q2, w2, u_r, M_load, p)
             md = self._modes.get(mode) or self._mode(mode)
             events += 1
             if events > MAX_EVENTS:
                 raise ValueError(f"more than {MAX_EVENTS} mode changes in one step (mode chatter near {mode})")
-        s = _new_object(DriveState)
-        s.x, s.mode, s._y = (q1, w1, q2, w2), md.mode, None
-        return s, events
+        return _state((q1, w1, q2, w2), md.mode), events
 
-    def _advance_general(self, state: DriveState, u_a: float, M_load: float, h: float) -> tuple[DriveState, int]:
-        """:meth:`advance` for any model (the smooth ones: RK4 flow), on numpy arrays."""
+    # -- smooth models: RK4
+    def _flow(self, y: State4, mode: Mode, tau: float, u_r: float, M_load: float) -> State4:
+        """State after ``tau`` seconds in ``mode`` (RK4, steps of at most RK4_DT)."""
+        p = self.p
+        n = max(1, math.ceil(tau / RK4_DT - 1e-9))
+        return rk4(lambda x: mode_rhs(mode, *x, u_r, M_load, p), y, tau / n, n)  # type: ignore[return-value]
+
+    def _guards_at(self, y: State4, mode: Mode, u_r: float, M_load: float) -> list[tuple[float, float, float]]:
+        return guards(mode, *y, mode_rhs(mode, *y, u_r, M_load, self.p), M_load, self.p)
+
+    def _first_event(self, y0: State4, y1: State4, mode: Mode, tau: float, u_r: float, M_load: float) -> float | None:
+        """Time of the first guard crossing in [0, tau] along the RK4 flow from ``y0`` (``y1`` at tau), or None."""
+        start = self._guards_at(y0, mode, u_r, M_load)
+        end = self._guards_at(y1, mode, u_r, M_load)
+        if any(g0 < -tol for g0, _, tol in start):
+            return 0.0
+        best: float | None = None
+        for i, ((g0, r0, tol), (g1, r1, _)) in enumerate(zip(start, end, strict=True)):
+            def along(t: float, i: int = i) -> tuple[float, float]:
+                g, r, _ = self._guards_at(self._flow(y0, mode, t, u_r, M_load), mode, u_r, M_load)[i]
+                return g, r
+
+            t_i = _crossing(along, g1, g1 >= -tol and r0 < 0.0 < r1 and _dips(g0, g1, r0, r1, tau), tau, tol)
+            if t_i is not None:
+                best = t_i if best is None else min(best, t_i)
+        return best
+
+    def _advance_smooth(self, state: DriveState, u_a: float, M_load: float, h: float) -> tuple[DriveState, int]:
         p = self.p
         u_r = motor_voltage(u_a, p)
-        w = np.array([u_r, M_load, 1.0])
-        y, mode = state.y, state.mode
-        # The mode may change with the inputs (e.g. stick under a new load torque).
-        mode, y = select_mode(y, u_r, M_load, p) if mode[1] == 0 else (mode, y)
+        y, mode = state.x, state.mode
+        if mode[1] == 0:  # the inputs may free the load
+            mode, y = select_mode(*y, u_r, M_load, p)
         t, events = 0.0, 0
         while t < h:
             tau = min(h - t, self.piece)
-            whole = tau == h
-            y1 = self.flow(y, mode, tau, w, cached=whole or tau == self.piece)
-            t_event = self._first_event(y, y1, mode, tau, w)
+            y1 = self._flow(y, mode, tau, u_r, M_load)
+            t_event = self._first_event(y, y1, mode, tau, u_r, M_load)
             if t_event is None:
                 y = y1
                 t = h if tau == h - t else t + tau
                 continue
-            y = self.flow(y, mode, t_event, w)
+            y = self._flow(y, mode, t_event, u_r, M_load) if t_event > 0.0 else y
             t += t_event
-            mode, y = select_mode(y, u_r, M_load, p)
+            mode, y = select_mode(*y, u_r, M_load, p)
             events += 1
             if events > MAX_EVENTS:
                 raise ValueError(f"more than {MAX_EVENTS} mode changes in one step (mode chatter near {mode})")
-        return DriveState(y, mode), events
+        return _state(y, mode), events

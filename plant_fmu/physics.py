@@ -16,11 +16,11 @@ smooth form (eqs. 7 and 8).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
-
 from fmu_common import rig, rules
+from fmu_common.drive import amplifier_output, dead_zone
 
 DEAD_ZONE, SMOOTH_SHAFT = 1, 2
 COULOMB, SMOOTH_FRICTION = 1, 2
@@ -109,7 +109,7 @@ def parameter_problems(p: DriveParameters) -> list[str]:
 
 def motor_voltage(u_a: float, p: DriveParameters) -> float:
     """Armature voltage u_r = ka·u_a limited to ±u_max [V]."""
-    return min(max(p.ka * u_a, -p.u_max), p.u_max)
+    return amplifier_output(u_a, p.ka, p.u_max)
 
 
 def armature_current(u_a: float, omega1: float, p: DriveParameters) -> float:
@@ -128,10 +128,11 @@ def shaft_torque(x2: float, x3: float, p: DriveParameters) -> float:
     """
     if p.shaft_model == SMOOTH_SHAFT:
         return p.C * (x2 - p.delta * math.tanh(p.a * x2)) + p.d_shaft * x3
-    if x2 > p.delta:
-        return max(p.C * (x2 - p.delta) + p.d_shaft * x3, 0.0)
-    if x2 < -p.delta:
-        return min(p.C * (x2 + p.delta) + p.d_shaft * x3, 0.0)
+    beyond = dead_zone(x2, p.delta)
+    if beyond > 0.0:
+        return max(p.C * beyond + p.d_shaft * x3, 0.0)
+    if beyond < 0.0:
+        return min(p.C * beyond + p.d_shaft * x3, 0.0)
     return 0.0
 
 
@@ -143,7 +144,8 @@ def slip_friction_torque(omega2: float, p: DriveParameters) -> float:
     """
     if p.friction_model == SMOOTH_FRICTION:
         return p.alpha * math.tanh(p.b * omega2) + p.d_load * omega2
-    return p.alpha * float(np.sign(omega2)) + p.d_load * omega2
+    sign = 1.0 if omega2 > 0.0 else (-1.0 if omega2 < 0.0 else 0.0)
+    return p.alpha * sign + p.d_load * omega2
 
 
 def stick_friction_torque(Ts: float, M_load: float, p: DriveParameters) -> float:
@@ -151,8 +153,8 @@ def stick_friction_torque(Ts: float, M_load: float, p: DriveParameters) -> float
     return min(max(Ts - M_load, -p.alpha), p.alpha)
 
 
-def energy(y: np.ndarray, p: DriveParameters) -> float:
-    """Stored energy [J]: kinetic energy of both masses plus the shaft's spring energy."""
+def energy(y: Sequence[float], p: DriveParameters) -> float:
+    """Stored energy [J] at ``y = (q1, ω1, q2, ω2)``: kinetic energy of both masses plus the shaft's spring energy."""
     q1, w1, q2, w2 = y
     x2 = q1 - q2
     if p.shaft_model == SMOOTH_SHAFT:
@@ -164,23 +166,3 @@ def energy(y: np.ndarray, p: DriveParameters) -> float:
         spring = 0.5 * p.C * max(abs(x2) - p.delta, 0.0) ** 2
     return 0.5 * p.J1 * w1 * w1 + 0.5 * p.J2 * w2 * w2 + spring
 
-
-def smooth_model_rhs(x: np.ndarray, u_a: float, p: DriveParameters) -> np.ndarray:
-    """Right-hand side of eq. (9) in x1 = ω2, x2 = q1 − q2, x3 = ω1 − ω2 (no saturation, no load).
-
-    Used by the controller design; the plant itself integrates
-    :func:`drive_rhs` in the angles and speeds.
-    """
-    x1, x2, x3 = x
-    spring = x2 - p.delta * math.tanh(p.a * x2)
-    friction = p.alpha / p.J2 * math.tanh(p.b * x1)
-    return np.array(
-        [
-            p.C / p.J2 * spring - friction,
-            x3,
-            -(p.C / p.J1 + p.C / p.J2) * spring
-            + friction
-            - p.ke * p.km / (p.J1 * p.R) * (x1 + x3)
-            + p.km * p.ka / (p.J1 * p.R) * u_a,
-        ]
-    )

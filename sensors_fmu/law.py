@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from fmu_common import rig, rules
+from fmu_common.drive import encoder_quantum
 
 from .noise import gaussian
 
@@ -97,14 +98,9 @@ class SensorState(NamedTuple):
     noise: float  # rad/s, tachometer filtered noise
 
 
-def quantum(cpr: int) -> float:
-    """Angle of one quadrature count, Δ = 2π/(4·cpr) [rad]."""
-    return 2.0 * math.pi / (4 * cpr)
-
-
 def count(q: float, cpr: int, offset: float = 0.0, noise: float = 0.0) -> int:
     """Quadrature count of an encoder at angle ``q`` [rad]: floor((q + offset + noise)/Δ)."""
-    value = (q + offset + noise) / quantum(cpr)
+    value = (q + offset + noise) / encoder_quantum(cpr)
     if not math.isfinite(value):
         raise ValueError(f"the encoder angle {q!r} rad (+ offset {offset!r}, noise {noise!r}) is not finite")
     return math.floor(value)
@@ -112,7 +108,7 @@ def count(q: float, cpr: int, offset: float = 0.0, noise: float = 0.0) -> int:
 
 def decoded_angle(n: int, cpr: int) -> float:
     """The angle a decoder reads from count ``n``: the middle of its interval, (n + ½)·Δ [rad]."""
-    return (n + 0.5) * quantum(cpr)
+    return (n + 0.5) * encoder_quantum(cpr)
 
 
 def wrapped(n: int) -> int:

@@ -12,9 +12,9 @@ import pytest
 
 from scenarios.catalog import SCENARIOS
 from scenarios.master import Master, MasterError
-from scenarios.monolithic import simulate_closed_loop
 from scenarios.run import run_scenario
 from tests.closed_loop import COMPARED, run_master
+from tests.monolithic import simulate_closed_loop
 
 
 def _master(scenario, params=None, ordering="gauss-seidel"):

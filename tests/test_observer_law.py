@@ -10,6 +10,8 @@ import pytest
 import scipy.linalg
 
 from controller_fmu.observer import law as ob
+from fmu_common import linalg
+from fmu_common.drive import encoder_quantum
 from plant_fmu.hybrid import DriveIntegrator
 from plant_fmu.physics import DriveParameters
 from sensors_fmu import law as sl
@@ -17,13 +19,28 @@ from sensors_fmu import law as sl
 H = 1e-3
 
 
+def _square(flat) -> np.ndarray:
+    return np.reshape(np.array(flat, dtype=float), (ob.N_STATES, ob.N_STATES))
+
+
+def _error_poles(p: ob.ObserverParameters, t: float, boosted: bool) -> np.ndarray:
+    """Continuous-time equivalents ln(λ)/t [1/s] of the stationary filter's error dynamics (I − KH)Φ."""
+    phi = _square(ob.transition(p, t)[0])
+    prior = _square(ob.stationary_covariance(p, t, boosted))
+    hm, r = np.array(ob.measurement_matrix(p)), np.diag(ob.measurement_variance(p))
+    k = prior @ hm.T @ np.linalg.inv(hm @ prior @ hm.T + r)
+    return np.log((np.linalg.eigvals((np.eye(ob.N_STATES) - k @ hm) @ phi)).astype(complex)) / t
+
+
 def test_matrix_exponential_and_van_loan_against_scipy():
     p = ob.ObserverParameters()
     a, g = ob.linear_model(p)
+    a_np = np.array(a)
     for t in (1e-3, 3e-3, 0.5):
-        assert np.allclose(ob.expm(a * t), scipy.linalg.expm(a * t), rtol=1e-11, atol=1e-13)
-    psd = np.array([1e-6, 2e-6, 3e-4, 5e-5])
-    phi, q = ob.discretize(a, g, psd, 2e-3)
+        assert np.allclose(linalg.expm((a_np * t).tolist()), scipy.linalg.expm(a_np * t), rtol=1e-11, atol=1e-13)
+    psd = [1e-6, 2e-6, 3e-4, 5e-5]
+    phi, q = (np.array(m) for m in ob.discretize(a, g, psd, 2e-3))
+    a, g, psd = a_np, np.array(g), np.array(psd)
     # Q = ∫0^t e^{As} G (S/2) Gᵀ e^{Aᵀs} ds, by the trapezoidal rule on a fine grid
     s = np.linspace(0.0, 2e-3, 2001)
     integrand = np.array([scipy.linalg.expm(a * si) @ g @ np.diag(0.5 * psd) @ g.T @ scipy.linalg.expm(a.T * si)
@@ -36,10 +53,10 @@ def test_matrix_exponential_and_van_loan_against_scipy():
 @pytest.mark.parametrize("boosted", [False, True])
 def test_stationary_covariance_solves_the_riccati_equation(tacho, boosted):
     p = ob.ObserverParameters(tacho=tacho)
-    phi, q_base, q_boost = ob.transition(p, H)
+    phi, q_base, q_boost = (_square(m) for m in ob.transition(p, H))
     q = q_base + q_boost if boosted else q_base
-    hm, r = ob.measurement_matrix(p), ob.measurement_variance(p)
-    got = ob.stationary_covariance(p, H, boosted)
+    hm, r = np.array(ob.measurement_matrix(p)), np.diag(ob.measurement_variance(p))
+    got = _square(ob.stationary_covariance(p, H, boosted))
 
     def residual(cov: np.ndarray) -> float:
         gain_term = phi @ cov @ hm.T @ np.linalg.solve(hm @ cov @ hm.T + r, hm @ cov @ phi.T)
@@ -55,7 +72,7 @@ def test_stationary_covariance_solves_the_riccati_equation(tacho, boosted):
 
 def test_error_poles():
     p = ob.ObserverParameters()
-    fast, slow = ob.error_poles(p, H, True), ob.error_poles(p, H, False)
+    fast, slow = _error_poles(p, H, True), _error_poles(p, H, False)
     assert np.all(fast.real < -5.0)  # boosted: every mode decays within a fraction of a second
     assert np.all(slow.real < 1e-6)  # base: the model is trusted; the slowest mode is an average
     assert np.sort(-slow.real)[-1] == pytest.approx(1.67, abs=0.05)  # the drive's own rigid-body mode
@@ -65,7 +82,7 @@ def _open_loop(p: ob.ObserverParameters, sp: sl.SensorParameters, u, n: int, pla
                x0_error: tuple[float, ...] = (0.0,) * 6, m_load=lambda t: 0.0):
     """Plant, sensors and observer on a command profile u(t); returns the true and estimated signals."""
     integ = DriveIntegrator(plant or DriveParameters())
-    state = integ.initial_state(np.zeros(4), u(0.0), m_load(0.0))
+    state = integ.initial_state((0.0,) * 4, u(0.0), m_load(0.0))
     sensors = sl.initial_state(0.0, 0.0, 0.0, 0.0, sp)
     q1m, q2m = sl.decoded_angle(sensors.held.count1, sp.cpr1), sl.decoded_angle(sensors.held.count2, sp.cpr2)
     obs = ob.initial_state(p, q1m, q2m)
@@ -73,7 +90,7 @@ def _open_loop(p: ob.ObserverParameters, sp: sl.SensorParameters, u, n: int, pla
     true, est, boosted = [], [], []
     for k in range(n):
         t = k * H
-        q1, w1, q2, w2 = state.y
+        q1, w1, q2, w2 = state.x
         true.append((w1, w2, q1 - q2, w1 - w2))
         e = ob.estimates(obs.x)
         est.append((e["omega1"], e["omega2"], e["x2"], e["x3"]))
@@ -98,7 +115,7 @@ def test_estimates_follow_the_drive_from_a_wrong_start(cpr):
     err = np.abs(est - true)
     assert np.all(err[0, :2] > 4.0)  # it starts 5 rad/s off
     late = err[1000:]  # after 1 s
-    quantum = sl.quantum(cpr)
+    quantum = encoder_quantum(cpr)
     assert np.max(late[:, 0]) < 0.05 and np.max(late[:, 1]) < 0.05  # ω1, ω2 [rad/s]
     assert np.max(late[:, 2]) < 3 * quantum  # x2, within a few counts through every gap crossing
     assert np.sqrt(np.mean(late[:, 3] ** 2)) < 0.02  # x3 [rad/s]
@@ -120,7 +137,7 @@ def test_model_errors_are_absorbed_by_the_unknown_torques():
     p = ob.ObserverParameters(delta=0.01, alpha=0.03)  # the plant has 0.02 and 0.05, and a load torque
     true, est, boosted = _open_loop(p, sl.SensorParameters(), lambda t: 4.0, 6000, m_load=lambda t: 0.01)
     err = np.abs(est - true)[3000:]
-    assert np.max(err[:, 1]) < 2e-3 and np.max(err[:, 2]) < sl.quantum(4096)
+    assert np.max(err[:, 1]) < 2e-3 and np.max(err[:, 2]) < encoder_quantum(4096)
     assert boosted[:100].any() and not boosted[3000:].any()  # boosted while it learns, not at steady speed
 
 
@@ -128,10 +145,11 @@ def test_boost_follows_the_innovation():
     p = ob.ObserverParameters()
     prior = ob.stationary_covariance(p, H, False)
     x = (1.0, 2.0, 0.5, 2.0, 0.0, 0.0)
-    quantum = sl.quantum(4096)
+    quantum = encoder_quantum(4096)
     _, post, innov, outside = ob.correct(x, prior, (1.0 + 0.4 * quantum, 0.5 - 0.4 * quantum), p)
     assert not outside and innov == pytest.approx((0.4 * quantum, -0.4 * quantum))
-    assert np.all(np.linalg.eigvalsh(post) > 0) and np.all(np.diag(post) <= np.diag(prior) + 1e-30)
+    post_m, prior_m = _square(post), _square(prior)
+    assert np.all(np.linalg.eigvalsh(post_m) > 0) and np.all(np.diag(post_m) <= np.diag(prior_m) + 1e-30)
     assert ob.correct(x, prior, (1.0 + 1.5 * quantum, 0.5), p)[3]
 
 
@@ -157,13 +175,13 @@ def test_the_output_twist_takes_the_corrections_through_a_low_pass():
     for tau in (0.0, 0.5):
         p = ob.ObserverParameters(twist_tau=tau)
         integ = DriveIntegrator(DriveParameters())
-        state = integ.initial_state(np.zeros(4), 3.0, 0.0)
+        state = integ.initial_state((0.0,) * 4, 3.0, 0.0)
         sensors = sl.initial_state(0.0, 0.0, 0.0, 0.0, sp)
         obs = ob.initial_state(p, 0.0, 0.0)
         out, true = [], []
         for k in range(4000):
             t = k * H
-            q1, w1, q2, w2 = state.y
+            q1, w1, q2, w2 = state.x
             out.append(ob.estimates(obs.x, obs.twist_lag)["x2"])
             true.append(q1 - q2)
             y = (sl.decoded_angle(sensors.held.count1, sp.cpr1), sl.decoded_angle(sensors.held.count2, sp.cpr2),
@@ -175,6 +193,6 @@ def test_the_output_twist_takes_the_corrections_through_a_low_pass():
     (plain, x2_plain, true), (lagged, x2_lagged, _) = states[0.0], states[0.5]
     assert plain.x == lagged.x and plain.twist_lag == 0.0  # the filter itself is the same
     late = slice(3000, None)  # constant speed, 3 s after the start
-    assert np.max(np.abs(x2_lagged[late] - true[late])) < sl.quantum(4096)  # within a count
+    assert np.max(np.abs(x2_lagged[late] - true[late])) < encoder_quantum(4096)  # within a count
     jitter = [np.std(np.diff(x[late] - true[late])) for x in (x2_plain, x2_lagged)]
     assert jitter[1] < 0.25 * jitter[0]  # the step-to-step change of the error: the corrections (9x less)

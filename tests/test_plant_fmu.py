@@ -53,12 +53,12 @@ def test_simulate_with_input_matches_plain_functions(plant):
     signals = np.array(list(zip(t, u, strict=True)), dtype=[("time", float), ("u_a", float)])
     res = simulate_fmu(plant, input=signals, stop_time=2.0, step_size=1e-3, output_interval=1e-3)
     integ = DriveIntegrator(P)
-    state = integ.initial_state(np.zeros(4), 4.0, 0.0)
+    state = integ.initial_state((0.0,) * 4, 4.0, 0.0)
     for k in range(2000):
         tk = k * 1e-3
         state, _ = integ.advance(state, 4.0 if tk < 0.5 - 1e-9 else (-4.0 if tk < 1.0 - 1e-9 else 1.0), 0.0, 1e-3)
-    assert res["q2"][-1] == pytest.approx(state.y[2], abs=1e-9)
-    assert res["omega1"][-1] == pytest.approx(state.y[1], abs=1e-9)
+    assert res["q2"][-1] == pytest.approx(state.x[2], abs=1e-9)
+    assert res["omega1"][-1] == pytest.approx(state.x[1], abs=1e-9)
 
 
 def test_fmpy_command_line(plant, tmp_path):

@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from plant_fmu import physics
-from plant_fmu.hybrid import DriveIntegrator, expm
+from plant_fmu import hybrid, physics
+from plant_fmu.hybrid import DriveIntegrator
 from plant_fmu.physics import DriveParameters
+from tests import plant_oracle
+from tests.plant_oracle import OracleIntegrator
 from tests.reference_plant import simulate_reference
 
 P = DriveParameters()
@@ -24,12 +26,12 @@ PROFILE = [(1.0, 5.0), (2.0, -5.0), (3.0, 3.0), (4.0, -4.0), (5.0, 0.35), (6.0, 
 def run(p: DriveParameters, h: float, t_end: float, u_of_t, M_load: float = 0.0, y0=None):
     integ = DriveIntegrator(p)
     n = round(t_end / h)
-    state = integ.initial_state(np.zeros(4) if y0 is None else np.asarray(y0, float), u_of_t(0.0), M_load)
-    ys = [state.y.copy()]
+    state = integ.initial_state((0.0,) * 4 if y0 is None else y0, u_of_t(0.0), M_load)
+    ys = [state.x]
     modes = [state.mode]
     for k in range(n):
         state, _ = integ.advance(state, u_of_t(k * h), M_load, h)
-        ys.append(state.y.copy())
+        ys.append(state.x)
         modes.append(state.mode)
     return np.arange(n + 1) * h, np.array(ys), modes
 
@@ -41,11 +43,20 @@ def profile_u(t: float) -> float:
     return PROFILE[-1][1]
 
 
-def test_expm_matches_scipy():
-    rng = np.random.default_rng(1)
-    for scale in (1e-3, 0.3, 5.0, 60.0):
-        M = rng.normal(size=(7, 7)) * scale
-        assert np.allclose(expm(M), scipy.linalg.expm(M), rtol=1e-11, atol=1e-12 * np.abs(scipy.linalg.expm(M)).max())
+def test_propagators_are_the_exact_flow():
+    """[Φ, Γ] of each affine mode (the Taylor series, in plain Python) against scipy's expm."""
+    for p in AFFINE_PARAMS:
+        integ = DriveIntegrator(p)
+        for mode in _affine_modes(p):
+            md = integ._mode(mode)
+            for tau in (1e-4, 1e-3, integ.piece):
+                M = np.zeros((7, 7))
+                M[:4, :4] = np.reshape(md.A, (4, 4)) * tau
+                M[:4, 4:] = np.reshape(md.B, (4, 3)) * tau
+                E = scipy.linalg.expm(M)
+                got = np.array(integ._propagator(md, tau))
+                want = np.concatenate([E[:4, :4].ravel(), E[:4, 4:].ravel()])
+                assert np.allclose(got, want, rtol=1e-14, atol=1e-15 * np.abs(want).max())
 
 
 def test_no_torque_inside_dead_zone():
@@ -83,27 +94,27 @@ def test_stick_holds_the_load_exactly():
     integ = DriveIntegrator(P)
     state = integ.initial_state(y[-1], 0.2, 0.0)
     state, _ = integ.advance(state, 0.2, 0.2, 1e-3)
-    assert state.mode[1] == -1 and state.y[3] < 0
+    assert state.mode[1] == -1 and state.x[3] < 0
 
 
 def test_stick_slip_stick_under_load_torque():
     # load pushed by M_load below alpha stays; above alpha it slides; back below it sticks again
     integ = DriveIntegrator(P)
-    state = integ.initial_state(np.zeros(4), 0.0, 0.04)
+    state = integ.initial_state((0.0,) * 4, 0.0, 0.04)
     for _ in range(100):
         state, _ = integ.advance(state, 0.0, 0.04, 1e-3)
-    assert state.mode == (0, 0) and state.y[3] == 0.0
+    assert state.mode == (0, 0) and state.x[3] == 0.0
     for _ in range(5):
         state, _ = integ.advance(state, 0.0, 0.06, 1e-3)
     assert state.mode[1] == -1
     # negative speed decelerates under -alpha... net torque = -0.06 + 0.05 < 0 keeps sliding
-    assert state.y[3] == pytest.approx(-(0.06 - 0.05) / P.J2 * 5e-3, rel=1e-9)
+    assert state.x[3] == pytest.approx(-(0.06 - 0.05) / P.J2 * 5e-3, rel=1e-9)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_energy_never_increases_without_voltage(seed):
     rng = np.random.default_rng(seed)
-    y0 = rng.normal(size=4) * [0.05, 30.0, 0.05, 30.0]
+    y0 = (rng.normal(size=4) * [0.05, 30.0, 0.05, 30.0]).tolist()
     _, y, _ = run(P, 1e-3, 2.0, lambda t: 0.0, y0=y0)
     e = np.array([physics.energy(s, P) for s in y])
     assert np.all(np.diff(e) <= 1e-12 * e[0])
@@ -112,23 +123,20 @@ def test_energy_never_increases_without_voltage(seed):
 
 def test_smooth_model_vector_field_is_eq_9():
     p = DriveParameters(shaft_model=physics.SMOOTH_SHAFT, friction_model=physics.SMOOTH_FRICTION, u_max=1e9)
-    from plant_fmu.hybrid import mode_rhs
-
     rng = np.random.default_rng(3)
     for _ in range(200):
-        y = rng.normal(size=4) * [0.1, 20.0, 0.1, 20.0]
+        y = (rng.normal(size=4) * [0.1, 20.0, 0.1, 20.0]).tolist()
         u = float(rng.uniform(-10, 10))
-        dy = mode_rhs(y, (None, None), p.ka * u, 0.0, p)
+        dy = hybrid.mode_rhs((None, None), *y, p.ka * u, 0.0, p)
         x = np.array([y[3], y[0] - y[2], y[1] - y[3]])
         dx = np.array([dy[3], dy[0] - dy[2], dy[1] - dy[3]])
-        # eq. (9) written out here, independently of physics.smooth_model_rhs
+        # eq. (9) written out here
         sp = x[1] - p.delta * math.tanh(p.a * x[1])
         fr = p.alpha / p.J2 * math.tanh(p.b * x[0])
         eq9 = [p.C / p.J2 * sp - fr, x[2],
                -(p.C / p.J1 + p.C / p.J2) * sp + fr - p.ke * p.km / (p.J1 * p.R) * (x[0] + x[2])
                + p.km * p.ka / (p.J1 * p.R) * u]
         assert np.allclose(dx, eq9, rtol=1e-12, atol=1e-9)
-        assert np.allclose(physics.smooth_model_rhs(x, u, p), eq9, rtol=1e-12, atol=1e-9)
 
 
 @pytest.fixture(scope="module")
@@ -175,7 +183,7 @@ def test_parameter_problems_name_the_variable():
     assert physics.parameter_problems(P) == []
 
 
-# -- the scalar fast path of the affine models against the numpy definitions
+# -- the plant's scalar integrator against the numpy oracle (tests/plant_oracle.py)
 
 AFFINE_PARAMS = [P, DriveParameters(d_shaft=0.01, d_load=1e-4)]
 
@@ -196,68 +204,81 @@ def _random_states(rng, n):
         yield (q2 + x2, w1, q2, w2), float(rng.uniform(-10, 10)), float(rng.choice([0.0, 0.03, -0.06]))
 
 
-@pytest.mark.parametrize("p", AFFINE_PARAMS)
-def test_scalar_rhs_and_guards_match_the_numpy_definitions(p):
-    from plant_fmu.hybrid import guards, mode_rhs
+ALL_MODELS = [*AFFINE_PARAMS, DriveParameters(shaft_model=physics.SMOOTH_SHAFT),
+              DriveParameters(friction_model=physics.SMOOTH_FRICTION),
+              DriveParameters(shaft_model=physics.SMOOTH_SHAFT, friction_model=physics.SMOOTH_FRICTION, d_shaft=0.01)]
 
+
+def _modes(p: DriveParameters):
+    contacts = (None,) if p.shaft_model == physics.SMOOTH_SHAFT else (
+        (0, 1, -1, 2, -2) if p.d_shaft > 0 else (0, 1, -1))
+    frictions = (None,) if p.friction_model == physics.SMOOTH_FRICTION else (0, 1, -1)
+    return [(c, f) for c in contacts for f in frictions]
+
+
+@pytest.mark.parametrize("p", ALL_MODELS)
+def test_rhs_and_guards_match_the_oracle(p):
     integ = DriveIntegrator(p)
     rng = np.random.default_rng(7)
     for x, u_a, M_load in _random_states(rng, 300):
         y = np.array(x)
         u_r = physics.motor_voltage(u_a, p)
-        for mode in _affine_modes(p):
-            f = integ._rhs(*mode, *x, u_r, M_load)
-            assert f == tuple(mode_rhs(y, mode, u_r, M_load, p))  # same operations: bit for bit
-            g, rows, tols = guards(y, mode, M_load, p)
-            scalar = integ._mode(mode).guards
-            assert [s[5] for s in scalar] == list(tols)
-            x2, x3 = x[0] - x[2], x[1] - x[3]
-            for (a2, a3, aw, c0, cM, _), gi, row in zip(scalar, g, rows, strict=True):
-                assert a2 * x2 + a3 * x3 + aw * x[3] + c0 + cM * M_load == pytest.approx(gi, rel=1e-12, abs=1e-13)
-                rate = a2 * (f[0] - f[2]) + a3 * (f[1] - f[3]) + aw * f[3]
+        for mode in _modes(p):
+            f = hybrid.mode_rhs(mode, *x, u_r, M_load, p)
+            assert f == tuple(plant_oracle.mode_rhs(y, mode, u_r, M_load, p))  # same operations: bit for bit
+            g, rows, tols = plant_oracle.guards(y, mode, M_load, p)
+            scalar = hybrid.guards(mode, *x, f, M_load, p)
+            assert [s[2] for s in scalar] == list(tols)
+            for (value, rate, _), gi, row in zip(scalar, g, rows, strict=True):
+                assert value == pytest.approx(gi, rel=1e-12, abs=1e-13)
                 assert rate == pytest.approx(row @ np.array(f), rel=1e-12, abs=1e-9)
+            if p.affine:  # the affine modes' scalar form of the same guards
+                x2, x3 = x[0] - x[2], x[1] - x[3]
+                affine = integ._mode(mode).guards
+                assert [a[5] for a in affine] == list(tols)
+                for (a2, a3, aw, c0, cM, _), gi in zip(affine, g, strict=True):
+                    assert a2 * x2 + a3 * x3 + aw * x[3] + c0 + cM * M_load == pytest.approx(gi, rel=1e-12,
+                                                                                            abs=1e-13)
 
 
-@pytest.mark.parametrize("p", AFFINE_PARAMS)
-def test_scalar_select_mode_matches_select_mode(p):
-    from plant_fmu.hybrid import select_mode
-
+@pytest.mark.parametrize("p", ALL_MODELS)
+def test_select_mode_matches_the_oracle(p):
     integ = DriveIntegrator(p)
     rng = np.random.default_rng(8)
     for x, u_a, M_load in _random_states(rng, 2000):
         u_r = physics.motor_voltage(u_a, p)
-        mode, y = select_mode(np.array(x), u_r, M_load, p)
-        assert integ._select(*x, u_r, M_load) == (mode, tuple(y))
-        # the shortcut at the start of a stuck step decides as select_mode does, whatever the stuck mode
-        for stuck in (m for m in _affine_modes(p) if m[1] == 0):
-            assert integ._reselect_stuck(stuck, *x, u_r, M_load) == (mode, tuple(y))
+        mode, y = plant_oracle.select_mode(np.array(x), u_r, M_load, p)
+        assert hybrid.select_mode(*x, u_r, M_load, p) == (mode, tuple(y))
+        if p.affine:  # the shortcut at the start of a stuck step decides as select_mode does, whatever the stuck mode
+            for stuck in (m for m in _modes(p) if m[1] == 0):
+                assert integ._reselect_stuck(stuck, *x, u_r, M_load) == (mode, tuple(y))
 
 
-def test_drive_state_pickles_small_and_y_is_a_read_only_view_of_x():
+def test_drive_state_pickles_small():
     import pickle
 
     state = DriveIntegrator(P).initial_state([0.1, 2.0, 0.05, 0.0], 1.0, 0.0)
-    assert isinstance(state.y, np.ndarray) and state.y.tolist() == list(state.x)
-    with pytest.raises(ValueError):
-        state.y[0] = 1.0
     blob = pickle.dumps(state)
     assert len(blob) < 200
     back = pickle.loads(blob)
     assert back.x == state.x and back.mode == state.mode
 
 
-def test_fast_path_agrees_with_the_numpy_event_loop():
-    # The numpy loop (matrix exponential by scaling and squaring on the angles, events on expm)
-    # is what the affine models ran before; its rounding error grows to ~1e-9 over 10 s.
-    fast = DriveIntegrator(P)
-    slow = DriveIntegrator(P)
-    slow._fast = False
-    a, b = fast.initial_state(np.zeros(4), 5.0, 0.0), slow.initial_state(np.zeros(4), 5.0, 0.0)
-    for k in range(1500):
+@pytest.mark.parametrize("p", ALL_MODELS)
+def test_integrator_agrees_with_the_oracle(p):
+    """Same modes and events at every step, states within rounding (the oracle: scipy's expm on the angles)."""
+    ours, oracle = DriveIntegrator(p), OracleIntegrator(p)
+    a = ours.initial_state((0.0,) * 4, 5.0, 0.0)
+    y, mode = oracle.initial_state(np.zeros(4), 5.0, 0.0)
+    events = 0
+    for k in range(1500 if p.affine else 400):
         u = profile_u(k * 1e-3 + 0.7)
-        (a, ea), (b, eb) = fast.advance(a, u, 0.01, 1e-3), slow.advance(b, u, 0.01, 1e-3)
-        assert a.mode == b.mode and ea == eb
-    assert np.max(np.abs(a.y - b.y)) < 1e-9
+        (a, ea), (y, mode, eb) = ours.advance(a, u, 0.01, 1e-3), oracle.advance(y, mode, u, 0.01, 1e-3)
+        assert a.mode == mode and ea == eb, k
+        events += ea
+    smooth_only = p.shaft_model == physics.SMOOTH_SHAFT and p.friction_model == physics.SMOOTH_FRICTION
+    assert events > 0 or smooth_only  # both smooth: no guards
+    assert np.max(np.abs(np.array(a.x) - y)) < 1e-9
 
 
 def test_agrees_with_a_40_digit_reference_of_the_same_automaton():
@@ -267,38 +288,26 @@ def test_agrees_with_a_40_digit_reference_of_the_same_automaton():
     the absolute angles, drifted to 7e-10 by t = 2 s on this profile.
     """
     mp = pytest.importorskip("mpmath")
-    from plant_fmu import hybrid
 
     class Reference(DriveIntegrator):
-        def __init__(self, p):
-            super().__init__(p)
-            for k in ("_C", "_delta", "_alpha", "_km", "_ke", "_R", "_J1", "_J2", "_ka", "_u_max", "_d_shaft",
-                      "_d_load"):
-                setattr(self, k, mp.mpf(getattr(self, k)))
-            self._consts = tuple(mp.mpf(c) for c in self._consts)
-
         def _propagator(self, md, tau):
-            A, B = self._system(md.mode)
             M = mp.matrix(7, 7)
             for i in range(4):
                 for j in range(4):
-                    M[i, j] = mp.mpf(A[i, j]) * tau
+                    M[i, j] = mp.mpf(md.A[4 * i + j]) * tau
                 for j in range(3):
-                    M[i, 4 + j] = mp.mpf(B[i, j]) * tau
+                    M[i, 4 + j] = mp.mpf(md.B[3 * i + j]) * tau
             E = mp.expm(M)
             md.props[tau] = tuple([E[i, j] for i in range(4) for j in range(4)]
                                   + [E[i, 4 + j] for i in range(4) for j in range(3)])
             return md.props[tau]
 
-        @staticmethod
-        def _root_closing(fun, lo, hi, xtol):
-            return DriveIntegrator._root_closing(fun, lo, hi, xtol * 1e-12)
-
     with mp.workdps(40):
         eps, hybrid._TAYLOR_EPS = hybrid._TAYLOR_EPS, mp.mpf(2) ** -135
         try:
-            ref = Reference(P)
-            s = ref.initial_state(np.zeros(4), profile_u(0.0), 0.0)
+            ref = Reference(DriveParameters(**{k: (mp.mpf(v) if isinstance(v, float) else v)
+                                               for k, v in P.__dict__.items()}))
+            s = ref.initial_state((0.0,) * 4, profile_u(0.0), 0.0)
             y_ref = [s.x]
             for k in range(2500):
                 s, _ = ref.advance(s, profile_u(k * 1e-3), 0.0, 1e-3)

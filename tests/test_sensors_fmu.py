@@ -7,6 +7,7 @@ import math
 import pytest
 from fmpy import read_model_description
 
+from fmu_common.drive import encoder_quantum
 from sensors_fmu import law as sl
 from tests.fmu_util import Instance
 
@@ -74,9 +75,9 @@ def test_outputs_have_no_direct_feedthrough(fmus):
     inst.fmu.setReal([inst.vr["q1"]], [2.0])  # a new input is seen only through the next sample
     assert inst.get(*OUTPUTS) == before
     inst.fmu.doStep(0.0, H)
-    assert inst.get("q1_m")[0] == pytest.approx(1.0, abs=sl.quantum(4096))  # the sample of t = 0
+    assert inst.get("q1_m")[0] == pytest.approx(1.0, abs=encoder_quantum(4096))  # the sample of t = 0
     inst.fmu.doStep(H, H)
-    assert inst.get("q1_m")[0] == pytest.approx(2.0, abs=sl.quantum(4096))
+    assert inst.get("q1_m")[0] == pytest.approx(2.0, abs=encoder_quantum(4096))
     inst.free()
 
 

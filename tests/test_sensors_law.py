@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from fmu_common.drive import encoder_quantum
 from sensors_fmu import law as sl
 from sensors_fmu.noise import gaussian, uniform
 
@@ -27,7 +28,7 @@ def _run(p: sl.SensorParameters, q1, q2, w1, n: int, h: float = H) -> list[sl.Se
 
 @pytest.mark.parametrize("cpr", [1, 1024, 4096, 10000])
 def test_quantization_and_decoding(cpr):
-    delta = sl.quantum(cpr)
+    delta = encoder_quantum(cpr)
     assert delta == pytest.approx(2 * math.pi / (4 * cpr))
     rng = np.random.default_rng(1)
     for q in rng.uniform(-50.0, 50.0, 500):
@@ -86,14 +87,14 @@ def test_counter_based_noise_is_reproducible_and_gaussian():
 
 
 def test_angle_noise_moves_the_counts_and_the_seed_fixes_them():
-    p = sl.SensorParameters(angle_noise=5 * sl.quantum(4096))
+    p = sl.SensorParameters(angle_noise=5 * encoder_quantum(4096))
     a = _run(p, lambda t: 1.0, lambda t: 2.0, lambda t: 0.0, 200)
     b = _run(p, lambda t: 1.0, lambda t: 2.0, lambda t: 0.0, 200)
     c = _run(replace(p, seed=2), lambda t: 1.0, lambda t: 2.0, lambda t: 0.0, 200)
     counts = [s.held.count1 for s in a]
     assert counts == [s.held.count1 for s in b] and counts != [s.held.count1 for s in c]
     spread = np.std([sl.decoded_angle(n, 4096) for n in counts[1:]])
-    assert spread == pytest.approx(5 * sl.quantum(4096), rel=0.25)
+    assert spread == pytest.approx(5 * encoder_quantum(4096), rel=0.25)
 
 
 def test_tachometer_gain_filter_and_noise():

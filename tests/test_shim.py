@@ -1,4 +1,4 @@
-"""The native layer: the status shim (fmu_common/status_shim.c) and DriveSlave's native boundary.
+"""The native layer: the FMU's binary (fmu_common/native/shim.c) and DriveSlave's native boundary.
 
 Wrong-type and unknown value references are fmi2Error (never Fatal: pythonfmu's Fatal path
 releases Python objects twice), the status word survives logging off, FMU states and fmi2Reset;
@@ -93,7 +93,7 @@ def test_no_reserved_reference_in_the_model_descriptions(fmus):
     for name in NAMES:
         with zipfile.ZipFile(fmus[name]) as z:
             assert str(STATUS_WORD_VR) not in z.read("modelDescription.xml").decode()
-    source = (ROOT / "fmu_common" / "status_shim.c").read_text()
+    source = (ROOT / "fmu_common" / "native" / "shim.c").read_text()
     assert re.search(rf"STATUS_WORD_VR = {STATUS_WORD_VR}u;", source)
 
 

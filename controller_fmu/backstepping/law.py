@@ -26,15 +26,13 @@ comparisons, in the projection, look at real parts) so that the laws accept
 complex arguments; the tests use this for complex-step differentiation along the
 dynamics.
 
-Only numpy, math, dataclasses, typing and :mod:`fmu_common.rig` are imported: this module is
-bundled into an FMU.
+Only the standard library and :mod:`fmu_common` are imported: this module is bundled into an FMU.
 """
 
+import cmath
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
-
-import numpy as np
 
 from fmu_common import rig, rules
 
@@ -42,8 +40,8 @@ _INF = math.inf
 
 
 def tanh(x: float | complex) -> float | complex:
-    """tanh of a float (math: fast, no numpy warning on overflow) or of a complex (complex-step tests)."""
-    return math.tanh(x) if type(x) is float else np.tanh(x)
+    """tanh of a float or of a complex (complex-step tests)."""
+    return cmath.tanh(x) if isinstance(x, complex) else math.tanh(x)
 
 
 @dataclass(frozen=True)

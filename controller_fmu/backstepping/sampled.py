@@ -1,9 +1,8 @@
 """The BacksteppingController FMU's sampled-data block: it tolerates the loop delay of hosts and rigs.
 
 :mod:`controller_fmu.backstepping.law` holds the continuous-time control laws; this module
-applies them the way the FMU (:mod:`controller_fmu.backstepping.fmu`) and the project's
-monolithic loop (:mod:`scenarios.monolithic`) do. In ``doStep(t_k, h)`` the block has the
-inputs x_k, the reference at t_k, ``enable`` and ``u_applied`` (the command the switch passes
+applies them as the FMU (:mod:`controller_fmu.backstepping.fmu`) runs them. In ``doStep(t_k, h)``
+the block has the inputs x_k, the reference at t_k, ``enable`` and ``u_applied`` (the command the switch passes
 to the plant over [t_k, t_k+1]); it then:
 
 1. **reads the switch lag** ℓ off ``u_applied`` (enabled only): ``u_applied`` equals the

@@ -1,7 +1,7 @@
 """State observer of the two-mass drive: ω1, ω2, x2 = q1 − q2, x3 = ω1 − ω2 from the encoders.
 
-Plain functions, numpy only, no FMI (the adapter is :mod:`controller_fmu.observer.fmu`).
-README.md has the equations, the design and the measurements that chose it.
+Plain functions in plain Python, no FMI (the adapter is :mod:`controller_fmu.observer.fmu`).
+README.md has the equations and the design.
 
 Model: the drive's equations with its known coefficients, a nominal backlash and friction,
 and two unknown torques as states::
@@ -29,9 +29,14 @@ Per communication step [t_k, t_k + h] with u_a held:
   large one added while an innovation leaves ±``window`` counts (the model is wrong for a
   moment: a reversal through the gap, a load step; the gain rises within a few samples and
   decays again as the samples agree with the model). R is the encoders' quantization noise
-  Δ²/12 (and the tachometer's variance);
+  Δ²/12 (and the tachometer's variance). P⁺ = P⁻ − K·(P⁻Hᵀ)ᵀ, computed on the upper triangle
+  and mirrored: symmetric by construction (K is this prior's optimal gain, so the Joseph form's
+  guard against another gain is not needed);
 * **output twist** (``twist_tau`` > 0): x2 takes the filter's corrections of the twist, other
   than those made with the boost, through a first-order low-pass (:func:`next_twist_lag`).
+
+Matrices are lists of rows in the design (:mod:`fmu_common.linalg`, once per parameter set);
+the covariance of the state is a flat tuple of 36 floats (row-major), as is Φ.
 """
 
 from __future__ import annotations
@@ -42,10 +47,10 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
 
-import numpy as np
-
-from fmu_common import rig, rules
-from fmu_common.linalg import expm
+from fmu_common import linalg, rig, rules
+from fmu_common.drive import amplifier_output, dead_zone, encoder_quantum
+from fmu_common.linalg import Matrix
+from fmu_common.ode import rk4
 
 #: Largest RK4 substep of the prediction [s].
 MAX_SUBSTEP = 1e-3
@@ -104,146 +109,131 @@ def parameter_problems(p: ObserverParameters) -> list[str]:
 
 
 # ---------------------------------------------------------------------------------------- model
-def motor_voltage(u_a: float, p: ObserverParameters) -> float:
-    """The amplifier's output u_r = clip(ka·u_a, ±u_max) [V]."""
-    return min(max(p.ka * u_a, -p.u_max), p.u_max)
-
-
-def shaft_torque(x2: float, p: ObserverParameters) -> float:
-    """The model's dead-zone shaft torque C·(x2 − clip(x2, −δ, δ)) [N·m]."""
-    if x2 > p.delta:
-        return p.C * (x2 - p.delta)
-    if x2 < -p.delta:
-        return p.C * (x2 + p.delta)
-    return 0.0
-
-
-def rhs(x: Sequence[float], u_r: float, p: ObserverParameters) -> tuple[float, float, float, float]:
-    """Derivatives of (q1, ω1, q2, ω2) of the model at ``x`` with motor voltage ``u_r``."""
-    q1, w1, q2, w2, d1, d2 = x
-    ts = shaft_torque(q1 - q2, p)
+def rhs(y: Sequence[float], u_r: float, d1: float, d2: float,
+        p: ObserverParameters) -> tuple[float, float, float, float]:
+    """Derivatives of y = (q1, ω1, q2, ω2) with motor voltage ``u_r`` [V] and the unknown torques d1, d2 [N·m]."""
+    q1, w1, q2, w2 = y
+    ts = p.C * dead_zone(q1 - q2, p.delta)
     tm = p.km * (u_r - p.ke * w1) / p.R
     return (w1, (tm - ts - d1) / p.J1, w2, (ts - p.alpha * math.tanh(p.b * w2) - d2) / p.J2)
 
 
 def predict(x: Sequence[float], u_a: float, h: float, p: ObserverParameters) -> tuple[float, ...]:
     """The estimate after ``h`` seconds with ``u_a`` held (RK4; d1, d2 constant)."""
-    u_r = motor_voltage(u_a, p)
+    u_r = amplifier_output(u_a, p.ka, p.u_max)
     n = max(1, math.ceil(h / MAX_SUBSTEP - 1e-9))
-    dt = h / n
-    q1, w1, q2, w2, d1, d2 = x
-    for _ in range(n):
-        k1 = rhs((q1, w1, q2, w2, d1, d2), u_r, p)
-        k2 = rhs((q1 + 0.5 * dt * k1[0], w1 + 0.5 * dt * k1[1], q2 + 0.5 * dt * k1[2], w2 + 0.5 * dt * k1[3],
-                  d1, d2), u_r, p)
-        k3 = rhs((q1 + 0.5 * dt * k2[0], w1 + 0.5 * dt * k2[1], q2 + 0.5 * dt * k2[2], w2 + 0.5 * dt * k2[3],
-                  d1, d2), u_r, p)
-        k4 = rhs((q1 + dt * k3[0], w1 + dt * k3[1], q2 + dt * k3[2], w2 + dt * k3[3], d1, d2), u_r, p)
-        q1 += dt / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-        w1 += dt / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-        q2 += dt / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-        w2 += dt / 6.0 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
-    return (q1, w1, q2, w2, d1, d2)
+    d1, d2 = x[D1], x[D2]
+    return (*rk4(lambda y: rhs(y, u_r, d1, d2, p), x[:D1], h / n, n), d1, d2)
 
 
 # ---------------------------------------------------------------------------------------- filter design
-def linear_model(p: ObserverParameters) -> tuple[np.ndarray, np.ndarray]:
+def linear_model(p: ObserverParameters) -> tuple[Matrix, Matrix]:
     """A of the model linearized in contact (friction slope 0), and G, the inputs of the process noise.
 
     The noise inputs are a torque on each mass, the rate of the total unknown torque d1 + d2
     (shared so that both masses accelerate alike: it moves the speed, not the twist) and the
     rate of the unknown torque pair (d1 − d2)/2 that only bends the shaft.
     """
-    a = np.zeros((N_STATES, N_STATES))
-    a[Q1, W1] = a[Q2, W2] = 1.0
-    a[W1, Q1], a[W1, Q2], a[W1, W1], a[W1, D1] = -p.C / p.J1, p.C / p.J1, -p.km * p.ke / (p.R * p.J1), -1.0 / p.J1
-    a[W2, Q1], a[W2, Q2], a[W2, D2] = p.C / p.J2, -p.C / p.J2, -1.0 / p.J2
-    g = np.zeros((N_STATES, 4))
-    g[W1, 0], g[W2, 1] = 1.0 / p.J1, 1.0 / p.J2
-    g[D1, 2], g[D2, 2] = p.J1 / (p.J1 + p.J2), p.J2 / (p.J1 + p.J2)
-    g[D1, 3], g[D2, 3] = 1.0, -1.0
+    a = linalg.zeros(N_STATES, N_STATES)
+    a[Q1][W1] = a[Q2][W2] = 1.0
+    a[W1][Q1], a[W1][Q2], a[W1][W1], a[W1][D1] = -p.C / p.J1, p.C / p.J1, -p.km * p.ke / (p.R * p.J1), -1.0 / p.J1
+    a[W2][Q1], a[W2][Q2], a[W2][D2] = p.C / p.J2, -p.C / p.J2, -1.0 / p.J2
+    g = linalg.zeros(N_STATES, 4)
+    g[W1][0], g[W2][1] = 1.0 / p.J1, 1.0 / p.J2
+    g[D1][2], g[D2][2] = p.J1 / (p.J1 + p.J2), p.J2 / (p.J1 + p.J2)
+    g[D1][3], g[D2][3] = 1.0, -1.0
     return a, g
 
 
-def measurement_matrix(p: ObserverParameters) -> np.ndarray:
+def measured(p: ObserverParameters) -> tuple[int, ...]:
+    """The states the measurements read (H picks them): the encoders' angles, and the tachometer's ω1."""
+    return (Q1, Q2, W1) if p.tacho else (Q1, Q2)
+
+
+def measurement_matrix(p: ObserverParameters) -> Matrix:
     """H: the encoders' angles (and the tachometer's ω1) from the state."""
-    rows = [[1.0, 0, 0, 0, 0, 0], [0, 0, 1.0, 0, 0, 0]] + ([[0, 1.0, 0, 0, 0, 0]] if p.tacho else [])
-    return np.array(rows, dtype=float)
+    return [[float(j == i) for j in range(N_STATES)] for i in measured(p)]
 
 
 def quanta(p: ObserverParameters) -> tuple[float, float]:
-    """The encoders' quanta Δ = 2π/(4·cpr) [rad]."""
-    return 2.0 * math.pi / (4 * p.cpr1), 2.0 * math.pi / (4 * p.cpr2)
+    """The encoders' quanta Δ [rad]."""
+    return encoder_quantum(p.cpr1), encoder_quantum(p.cpr2)
 
 
-def measurement_variance(p: ObserverParameters) -> np.ndarray:
-    """R: the quantization noise Δ²/12 of each encoder (and the tachometer's variance)."""
-    var = [d * d / 12.0 for d in quanta(p)] + ([p.tacho_std ** 2] if p.tacho else [])
-    return np.diag(var)
+def measurement_variance(p: ObserverParameters) -> tuple[float, ...]:
+    """The diagonal of R: the quantization noise Δ²/12 of each encoder (and the tachometer's variance)."""
+    return tuple([d * d / 12.0 for d in quanta(p)] + ([p.tacho_std ** 2] if p.tacho else []))
 
 
-def discretize(a: np.ndarray, g: np.ndarray, psd: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+def discretize(a: Matrix, g: Matrix, psd: Sequence[float], t: float) -> tuple[Matrix, Matrix]:
     """Φ = e^{A·t} and the covariance Q of the process noise over ``t`` (Van Loan's method).
 
     ``psd`` holds one-sided densities S of white noises, i.e. w(t)w(s)ᵀ = (S/2)·δ(t − s).
     """
-    n = a.shape[0]
-    qc = g @ np.diag(0.5 * psd) @ g.T
-    m = np.zeros((2 * n, 2 * n))
-    m[:n, :n] = -a
-    m[:n, n:] = qc
-    m[n:, n:] = a.T
-    e = expm(m * t)
-    phi = e[n:, n:].T
-    qd = phi @ e[:n, n:]
-    return phi, 0.5 * (qd + qd.T)
+    n = len(a)
+    gs = [[gij * 0.5 * s for gij, s in zip(row, psd, strict=True)] for row in g]
+    qc = linalg.matmul(gs, linalg.transpose(g))
+    m = linalg.zeros(2 * n, 2 * n)
+    for i in range(n):
+        for j in range(n):
+            m[i][j] = -a[i][j] * t
+            m[i][n + j] = qc[i][j] * t
+            m[n + i][n + j] = a[j][i] * t
+    e = linalg.expm(m)
+    phi = linalg.transpose([row[n:] for row in e[n:]])
+    qd = linalg.matmul(phi, [row[n:] for row in e[:n]])
+    return phi, [[0.5 * (qd[i][j] + qd[j][i]) for j in range(n)] for i in range(n)]
 
 
-def dare_filter(phi: np.ndarray, h: np.ndarray, q: np.ndarray, r: np.ndarray, iterations: int = 80) -> np.ndarray:
+def dare_filter(phi: Matrix, h: Matrix, q: Matrix, r: Sequence[float], iterations: int = 80) -> Matrix:
     """The stationary prior covariance P of a Kalman filter, by structure-preserving doubling.
 
-    P = Φ P Φᵀ − Φ P Hᵀ (H P Hᵀ + R)⁻¹ H P Φᵀ + Q, solved as the control DARE of (Φᵀ, Hᵀ).
+    P = Φ P Φᵀ − Φ P Hᵀ (H P Hᵀ + R)⁻¹ H P Φᵀ + Q (R diagonal), solved as the control DARE of (Φᵀ, Hᵀ).
     """
-    n = phi.shape[0]
-    eye = np.eye(n)
-    a_k, g_k, h_k = phi.T.copy(), h.T @ np.linalg.solve(r, h), q.copy()
+    n = len(phi)
+    eye = linalg.identity(n)
+    ht = linalg.transpose(h)
+    a_k, h_k = linalg.transpose(phi), [list(row) for row in q]
+    g_k = linalg.matmul(ht, [[x / ri for x in row] for row, ri in zip(h, r, strict=True)])
     for _ in range(iterations):
-        w = np.linalg.solve(eye + g_k @ h_k, np.hstack([a_k, g_k]))
-        w_a, w_g = w[:, :n], w[:, n:]
-        h_next = h_k + a_k.T @ h_k @ w_a
-        g_k = g_k + a_k @ w_g @ a_k.T
-        a_k = a_k @ w_a
-        converged = np.max(np.abs(h_next - h_k)) <= 1e-13 * max(1e-300, float(np.max(np.abs(h_next))))
+        w = linalg.solve(linalg.add(eye, linalg.matmul(g_k, h_k)), [ra + rg for ra, rg in zip(a_k, g_k, strict=True)])
+        w_a, w_g = [row[:n] for row in w], [row[n:] for row in w]
+        h_next = linalg.add(h_k, linalg.matmul(linalg.matmul(linalg.transpose(a_k), h_k), w_a))
+        g_k = linalg.add(g_k, linalg.matmul(linalg.matmul(a_k, w_g), linalg.transpose(a_k)))
+        a_k = linalg.matmul(a_k, w_a)
+        change = max(abs(x - y) for rx, ry in zip(h_next, h_k, strict=True) for x, y in zip(rx, ry, strict=True))
+        converged = change <= 1e-13 * max(1e-300, max(abs(x) for row in h_next for x in row))
         h_k = h_next
         if converged:
             break
-    return 0.5 * (h_k + h_k.T)
+    return [[0.5 * (h_k[i][j] + h_k[j][i]) for j in range(n)] for i in range(n)]
+
+
+def _flat(m: Matrix) -> tuple[float, ...]:
+    return tuple(x for row in m for x in row)
 
 
 @lru_cache(maxsize=32)
-def transition(p: ObserverParameters, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Φ, the base Q and the boost Q over ``t`` seconds (shared by instances with the same parameters)."""
+def transition(p: ObserverParameters, t: float) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """Φ, the base Q and the boost Q over ``t`` seconds, flat (a pure function of immutable arguments: cached)."""
     a, g = linear_model(p)
-    phi, q_base = discretize(a, g, np.array([p.torque_psd, p.torque_psd, p.drift_psd, p.twist_drift_psd]), t)
-    _, q_boost = discretize(a, g, np.array([p.boost_torque_psd, p.boost_torque_psd, p.boost_drift_psd,
-                                            p.boost_drift_psd]), t)
-    return phi, q_base, q_boost
+    phi, q_base = discretize(a, g, (p.torque_psd, p.torque_psd, p.drift_psd, p.twist_drift_psd), t)
+    _, q_boost = discretize(a, g, (p.boost_torque_psd, p.boost_torque_psd, p.boost_drift_psd, p.boost_drift_psd), t)
+    return _flat(phi), _flat(q_base), _flat(q_boost)
 
 
-def stationary_covariance(p: ObserverParameters, t: float, boosted: bool) -> np.ndarray:
-    """The prior covariance the filter settles at with samples every ``t`` seconds, base or boosted noise."""
+@lru_cache(maxsize=32)
+def boosted_q(q_base: tuple[float, ...], q_boost: tuple[float, ...]) -> tuple[float, ...]:
+    """The process noise while boosted, Q_base + Q_boost (flat)."""
+    return tuple(a + b for a, b in zip(q_base, q_boost, strict=True))
+
+
+def stationary_covariance(p: ObserverParameters, t: float, boosted: bool) -> tuple[float, ...]:
+    """The prior covariance the filter settles at with samples every ``t`` seconds, base or boosted noise (flat)."""
     phi, q_base, q_boost = transition(p, t)
-    return dare_filter(phi, measurement_matrix(p), q_base + q_boost if boosted else q_base,
-                       measurement_variance(p))
-
-
-def error_poles(p: ObserverParameters, t: float, boosted: bool) -> np.ndarray:
-    """Continuous-time equivalents ln(λ)/t [1/s] of the stationary filter's error dynamics (I − KH)Φ."""
-    phi, _, _ = transition(p, t)
-    prior = stationary_covariance(p, t, boosted)
-    hm, r = measurement_matrix(p), measurement_variance(p)
-    k = prior @ hm.T @ np.linalg.inv(hm @ prior @ hm.T + r)
-    return np.log((np.linalg.eigvals((np.eye(N_STATES) - k @ hm) @ phi)).astype(complex)) / t
+    q = boosted_q(q_base, q_boost) if boosted else q_base
+    rows = [list(v[6 * i:6 * i + 6]) for v in (phi, q) for i in range(N_STATES)]
+    return _flat(dare_filter(rows[:6], measurement_matrix(p), rows[6:], measurement_variance(p)))
 
 
 # ---------------------------------------------------------------------------------------- the observer
@@ -262,7 +252,7 @@ class ObserverState(NamedTuple):
     x: tuple[float, ...]  # estimate at the current time
     history: tuple[Entry, ...]  # the last steps, oldest first
     t_last: float  # s, when the last sample used was taken (−inf: none yet)
-    cov: np.ndarray  # covariance after the last correction (P⁺), or the prior of the first sample
+    cov: tuple[float, ...]  # covariance after the last correction (P⁺), or the prior of the first sample; flat 6×6
     boosted: bool  # the last correction's innovation was outside the window
     innovation: tuple[float, ...]  # y − H·x⁻ of the last correction (rad, rad[, rad/s])
     twist_lag: float = 0.0  # rad, the filter's twist less the output twist: corrections not yet passed (twist_tau)
@@ -279,28 +269,61 @@ def initial_state(p: ObserverParameters, q1_m: float, q2_m: float, omega1: float
     return ObserverState(x, (), -math.inf, cov, False, (0.0,) * (3 if p.tacho else 2))
 
 
-@lru_cache(maxsize=32)
-def _measurement(p: ObserverParameters) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[float, float]]:
-    """H, R, the identity and the quanta (per parameter set; never changed in place)."""
-    return measurement_matrix(p), measurement_variance(p), np.eye(N_STATES), quanta(p)
+def predict_covariance(cov: Sequence[float], phi: Sequence[float], q: Sequence[float]) -> tuple[float, ...]:
+    """Φ·P·Φᵀ + Q (flat 6×6; P and Q symmetric).
 
-
-def correct(x: Sequence[float], prior: np.ndarray, y: Sequence[float],
-            p: ObserverParameters) -> tuple[tuple[float, ...], np.ndarray, tuple[float, ...], bool]:
-    """Kalman correction of ``x`` (prior covariance ``prior``) with ``y`` = (q1_m, q2_m[, ω1_m]).
-
-    Returns the corrected estimate, its covariance (Joseph form), the innovation and whether it
-    left the window.
+    With the structure of Φ: d1 and d2 are constant, so rows 4 and 5 of Φ are e4 and e5.
     """
-    hm, r, eye, (d1, d2) = _measurement(p)
-    innov = np.array([y[0] - x[Q1], y[1] - x[Q2]] + ([y[2] - x[W1]] if p.tacho else []))
-    ph = prior @ hm.T
-    k = ph @ np.linalg.inv(hm @ ph + r)
-    corrected = np.asarray(x, dtype=float) + k @ innov
-    i_kh = eye - k @ hm
-    post = i_kh @ prior @ i_kh.T + k @ r @ k.T
+    rows = [cov[6 * k:6 * k + 6] for k in range(N_STATES)]
+    cols = list(zip(*rows, strict=True))
+    # T = Φ·P: rows 0-3 computed, rows 4 and 5 are P's
+    t = [[f0 * c0 + f1 * c1 + f2 * c2 + f3 * c3 + f4 * c4 + f5 * c5 for c0, c1, c2, c3, c4, c5 in cols]
+         for f0, f1, f2, f3, f4, f5 in (phi[6 * i:6 * i + 6] for i in range(4))]
+    t += [list(rows[4]), list(rows[5])]
+    out = [0.0] * 36
+    for i in range(N_STATES):
+        ti = t[i]
+        for j in range(i, N_STATES):
+            if j < 4:  # (T·Φᵀ)[i][j] = T[i]·Φ[j]
+                f = phi[6 * j:6 * j + 6]
+                v = ti[0] * f[0] + ti[1] * f[1] + ti[2] * f[2] + ti[3] * f[3] + ti[4] * f[4] + ti[5] * f[5]
+            else:
+                v = ti[j]
+            out[6 * i + j] = out[6 * j + i] = v + q[6 * i + j]
+    return tuple(out)
+
+
+def _inverse(s: list[list[float]]) -> list[list[float]]:
+    """The inverse of a 2×2 or 3×3 innovation covariance (its adjugate over its determinant)."""
+    if len(s) == 2:
+        (a, b), (c, d) = s
+        det = a * d - b * c
+        return [[d / det, -b / det], [-c / det, a / det]]
+    return linalg.inverse(s)
+
+
+def correct(x: Sequence[float], prior: Sequence[float], y: Sequence[float],
+            p: ObserverParameters) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], bool]:
+    """Kalman correction of ``x`` (prior covariance ``prior``, flat) with ``y`` = (q1_m, q2_m[, ω1_m]).
+
+    Returns the corrected estimate, its covariance (flat), the innovation and whether it left the window.
+    """
+    idx = measured(p)
+    r = measurement_variance(p)
+    innov = tuple(y[a] - x[i] for a, i in enumerate(idx))
+    ph = [[prior[6 * i + a] for a in idx] for i in range(N_STATES)]  # P⁻Hᵀ
+    s_inv = _inverse([[ph[i][b] + (r[a] if a == b else 0.0) for b in range(len(idx))] for a, i in enumerate(idx)])
+    k = [[sum(row[c] * s_inv[c][b] for c in range(len(idx))) for b in range(len(idx))] for row in ph]
+    corrected = tuple(xi + sum(kb * nb for kb, nb in zip(ki, innov, strict=True)) for xi, ki in zip(x, k, strict=True))
+    post = [0.0] * 36
+    for i in range(N_STATES):
+        ki = k[i]
+        for j in range(i, N_STATES):
+            v = prior[6 * i + j] - sum(kb * pb for kb, pb in zip(ki, ph[j], strict=True))
+            post[6 * i + j] = post[6 * j + i] = v
+    d1, d2 = quanta(p)
     outside = abs(innov[0]) > p.window * d1 or abs(innov[1]) > p.window * d2
-    return tuple(corrected.tolist()), 0.5 * (post + post.T), tuple(innov.tolist()), outside
+    return corrected, tuple(post), innov, outside
 
 
 def step(state: ObserverState, t: float, h: float, u_a: float, y: Sequence[float], t_sample: float,
@@ -327,14 +350,14 @@ def step(state: ObserverState, t: float, h: float, u_a: float, y: Sequence[float
     prior = state.cov
     if math.isfinite(state.t_last):  # the covariance after the last correction, predicted to this sample
         phi, q_base, q_boost = transition(p, round(t_sample - state.t_last, 12))
-        prior = phi @ prior @ phi.T + (q_base + q_boost if state.boosted else q_base)
+        prior = predict_covariance(prior, phi, boosted_q(q_base, q_boost) if state.boosted else q_base)
     x, post, innov, outside = correct(history[j].x, prior, y, p)
     uncorrected = predict(state.x, u_a, h, p) if p.twist_tau > 0.0 and not (outside or state.boosted) else x
     entries = list(history)
     for i in range(j, len(entries)):  # the steps since the sample, again, with their commands
         entries[i] = entries[i]._replace(x=x)
         x = predict(x, entries[i].u_a, entries[i].h, p)
-    if not (all(map(math.isfinite, x)) and np.all(np.isfinite(post))):
+    if not (all(map(math.isfinite, x)) and all(map(math.isfinite, post))):
         raise ValueError(f"the estimate became non-finite ({x}): the inputs or parameters overflow")
     # what this correction does to the twist at t + h; boosted (the model is wrong for a moment) it passes at once
     jump = 0.0 if (outside or state.boosted) else (x[Q1] - x[Q2]) - (uncorrected[Q1] - uncorrected[Q2])

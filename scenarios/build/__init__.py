@@ -1,6 +1,6 @@
 """The FMU build (``python -m scenarios build``): the project's pythonfmu FMUs, then the containers.
 
-:mod:`scenarios.build.fmus` builds each pythonfmu FMU (vendored code, status shim, readme);
+:mod:`scenarios.build.fmus` builds each pythonfmu FMU (vendored code, the binary of fmu_common/native, readme);
 :mod:`scenarios.build.container` embeds them in the closed-loop containers. The output goes
 to :data:`scenarios.paths.FMU_DIR` (``fmus/``).
 """
@@ -12,7 +12,7 @@ from pathlib import Path
 
 from ..paths import FMU_DIR
 from .container import CONTAINERS, build_closed_loop
-from .fmus import FMUS, FmuSpec, build_fmu, compile_shim
+from .fmus import FMUS, FmuSpec, build_fmu, compile_binaries
 
 __all__ = ["CONTAINERS", "FMUS", "FmuSpec", "build_all", "missing_fmus", "model_identifiers"]
 
@@ -27,9 +27,9 @@ def build_all(dest: Path = FMU_DIR, names: list[str] | None = None) -> list[Path
     specs = [s for s in FMUS if names is None or s.model_identifier in names]
     built = []
     if specs:
-        with tempfile.TemporaryDirectory(prefix="shim_") as tmp:
-            shim = compile_shim(Path(tmp))
-            built = [build_fmu(spec, dest, shim) for spec in specs]
+        with tempfile.TemporaryDirectory(prefix="binaries_") as tmp:
+            binaries = compile_binaries(Path(tmp))
+            built = [build_fmu(spec, dest, binaries) for spec in specs]
     # the containers embed the FMUs above, as built in dest
     built += [build_closed_loop(dest, kind, fmu_dir=dest) for name, kind in CONTAINERS.items()
               if names is None or name in names]

@@ -6,21 +6,27 @@ Each FMU is built by pythonfmu, then post-processed once here:
   ``sys.path``. The project's packages are vendored into each FMU under a
   prefixed name (``driveplant_fmu_common``, ...) with their imports rewritten,
   so two FMUs in one process never share (or shadow) each other's code.
-* **status shim**: ``fmu_common/status_shim.c`` is compiled and becomes the
-  FMU's linux64 binary; pythonfmu's binary sits next to it (see the shim).
+* **the FMU's binary**: ``fmu_common/native/`` (the shim and the Python runtime) is compiled
+  for linux64 with gcc and for win64 with MinGW-w64, and becomes the FMU's binary on each;
+  pythonfmu's binary sits next to it (see ``shim.c``). Without MinGW-w64 the FMUs carry no
+  win64 binary (pythonfmu's own, untested there and without the statuses, is not shipped).
+* **the Python that built it**: ``resources/drive_fmu_python.txt`` records its shared library,
+  which the binary tries after ``DRIVE_FMU_PYTHON`` (``native/python_runtime.c``).
 * **reproducibility**: fixed zip timestamps and order; the GUID is a hash of
   the modelDescription (see ``fmu_common.slave``).
 * the FMU's readme, followed by ``fmu_common/README.md`` (what the shared FMI layer
-  does), goes to ``documentation/``, its run-time requirements to
-  ``resources/requirements.txt``.
+  does), goes to ``documentation/``. The FMUs need nothing but the standard library.
 """
 
 from __future__ import annotations
 
 import html
+import os
 import re
+import shutil
 import subprocess
 import sys
+import sysconfig
 import tempfile
 import zipfile
 from dataclasses import dataclass
@@ -52,7 +58,6 @@ class FmuSpec:
     module: str  # dotted module of the adapter class
     packages: tuple[str, ...]  # dotted project packages vendored into the FMU (with their parents' __init__)
     readme: str  # path relative to ROOT
-    requirements: tuple[str, ...] = ("numpy>=2.0",)
 
 
 def _spec(model: str, package: str) -> FmuSpec:
@@ -103,13 +108,51 @@ def _vendor(spec: FmuSpec, into: Path) -> list[Path]:
     return [into / f"{_prefix(spec)}{top}" for top in _tops(spec)]
 
 
-def compile_shim(out_dir: Path) -> Path:
-    """Compile the FMI status shim (linux64)."""
-    out = out_dir / "status_shim.so"
-    cmd = ["gcc", "-O2", "-shared", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra", "-Wno-unused-parameter",
-           "-o", str(out), str(ROOT / "fmu_common" / "status_shim.c"), "-ldl"]
-    subprocess.run(cmd, check=True)
-    return out
+NATIVE = ROOT / "fmu_common" / "native"
+#: FMI platform -> (compiler, file suffix, the name of pythonfmu's binary beside the shim, libraries).
+PLATFORMS = {
+    "linux64": ("gcc", ".so", "libpythonfmu-export.so", ["-fPIC", "-fvisibility=hidden", "-ldl", "-lpthread"]),
+    "win64": ("x86_64-w64-mingw32-gcc", ".dll", "pythonfmu-export.dll", ["-static-libgcc", "-ladvapi32"]),
+}
+#: What to install when a platform's compiler is missing.
+_COMPILER_PACKAGE = {"linux64": "gcc", "win64": "gcc-mingw-w64-x86-64 (Debian, Ubuntu)"}
+
+
+def compile_binaries(out_dir: Path) -> dict[str, Path]:
+    """Compile the FMU binary (``fmu_common/native``) for each platform whose compiler is here.
+
+    linux64 needs gcc (an error without it); win64 is left out, with a line on stderr, without
+    MinGW-w64.
+    """
+    built = {}
+    sources = [str(NATIVE / "shim.c"), str(NATIVE / "python_runtime.c")]
+    for platform, (compiler, suffix, _inner, flags) in PLATFORMS.items():
+        if shutil.which(compiler) is None:
+            if platform == "linux64":
+                raise RuntimeError("gcc is needed to build the FMUs' binary (fmu_common/native)")
+            print(f"note: the FMUs get no {platform} binary: {compiler} not found "
+                  f"(install {_COMPILER_PACKAGE[platform]})", file=sys.stderr)
+            continue
+        out = out_dir / f"{platform}{suffix}"
+        cmd = [compiler, "-O2", "-s", "-shared", "-Wall", "-Wextra", "-Wno-unused-parameter",
+               "-Wno-format-truncation", "-o", str(out), *sources, *flags]
+        subprocess.run(cmd, check=True)
+        built[platform] = out
+    return built
+
+
+def python_record() -> str:
+    """``resources/drive_fmu_python.txt``: the shared library of the Python that builds the FMU.
+
+    Empty of entries when this Python has no shared library (built without ``--enable-shared``).
+    """
+    lines = ["# The CPython that built this FMU: its binary tries it after DRIVE_FMU_PYTHON.\n"]
+    libdir, library = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY")
+    if sysconfig.get_config_var("Py_ENABLE_SHARED") and libdir and library:
+        path = os.path.join(libdir, sysconfig.get_config_var("INSTSONAME") or library)
+        if os.path.exists(path):
+            lines.append(f"built linux64 {sys.version_info.major}.{sys.version_info.minor} {path}\n")
+    return "".join(lines)
 
 
 #: Appended to every FMU's readme in its documentation/: what the shared FMI layer does.
@@ -128,7 +171,7 @@ def _documentation(spec: FmuSpec, into: Path) -> Path:
     return docs
 
 
-def build_fmu(spec: FmuSpec, dest: Path, shim: Path) -> Path:
+def build_fmu(spec: FmuSpec, dest: Path, binaries: dict[str, Path]) -> Path:
     """Build one FMU into ``dest`` and return its path."""
     with tempfile.TemporaryDirectory(prefix=f"build_{spec.model_identifier}_") as tmp_name:
         tmp = Path(tmp_name)
@@ -147,20 +190,23 @@ def build_fmu(spec: FmuSpec, dest: Path, shim: Path) -> Path:
             raise RuntimeError(f"pythonfmu build of {cls} failed:\n{result.stdout}\n{result.stderr}")
         dest.mkdir(parents=True, exist_ok=True)
         target = dest / f"{cls}.fmu"
-        _postprocess(raw / f"{cls}.fmu", target, spec, shim)
+        _postprocess(raw / f"{cls}.fmu", target, spec, binaries)
     return target
 
 
-def _postprocess(raw: Path, target: Path, spec: FmuSpec, shim: Path) -> None:
+def _postprocess(raw: Path, target: Path, spec: FmuSpec, binaries: dict[str, Path]) -> None:
     entries: dict[str, bytes] = {}
     with zipfile.ZipFile(raw) as zin:
         for info in zin.infolist():
             if not info.is_dir():
                 entries[info.filename] = zin.read(info)
-    binary = f"binaries/linux64/{spec.model_identifier}.so"
-    entries["binaries/linux64/libpythonfmu-export.so"] = entries.pop(binary)
-    entries[binary] = shim.read_bytes()
-    entries["resources/requirements.txt"] = ("\n".join(spec.requirements) + "\n").encode()
+    for platform, (_compiler, suffix, inner, _flags) in PLATFORMS.items():
+        binary = f"binaries/{platform}/{spec.model_identifier}{suffix}"
+        theirs = entries.pop(binary)
+        if platform in binaries:
+            entries[f"binaries/{platform}/{inner}"] = theirs
+            entries[binary] = binaries[platform].read_bytes()
+    entries["resources/drive_fmu_python.txt"] = python_record().encode()
     tmp_target = target.with_suffix(".fmu.part")
     with zipfile.ZipFile(tmp_target, "w", compression=zipfile.ZIP_DEFLATED) as zout:
         for name in sorted(entries):

@@ -1,15 +1,23 @@
 /*
- * FMI 2.0 status shim for pythonfmu FMUs: the FMU's linux64 binary. It exports the FMI 2.0 API and
- * forwards every call to pythonfmu 0.7's own binary, shipped next to it as libpythonfmu-export.so.
- * The host's fmi2Component is this shim's Context; pythonfmu's component is inside it.
+ * The binary of every FMU of the project (binaries/linux64/<model>.so, binaries/win64/<model>.dll).
+ * It exports the FMI 2.0 Co-Simulation API and forwards each call to pythonfmu 0.7's own binary,
+ * shipped beside it as libpythonfmu-export.so (pythonfmu-export.dll). The host's fmi2Component is
+ * this shim's Context; pythonfmu's component is inside it. What it adds:
+ *
+ * Python. Before pythonfmu's binary is loaded, python_start() (python_runtime.c) makes sure a
+ * supported CPython runs in the process: the host's, or one it finds and starts itself, isolated.
+ * Where none can be had, fmi2Instantiate logs one line (through the host's logger, or on stderr
+ * without one) that says what was tried and how to point the FMU at a Python, and returns NULL.
  *
  * Status. pythonfmu's binary can only answer fmi2OK, fmi2Discard (do_step returned False) or
- * fmi2Fatal (a Python exception). FMI asks for fmi2Error on a bad parameter or input. Each Context
- * holds a status word; right after fmi2Instantiate (and fmi2Reset, which makes a new Python object)
- * the shim gives its address to the Python slave once, through fmi2SetString on the reserved value
- * reference STATUS_WORD_VR (not in the modelDescription). The slave (fmu_common/slave.py,
- * DriveSlave.error) writes the worst status it logged there; the shim clears the word before
- * forwarding a call and returns the worse of it and the binary's status. No extra Python crossing.
+ * fmi2Fatal (a Python exception); its win64 binary even answers OK to everything the slave
+ * refused. FMI asks for fmi2Error on a bad parameter or input. Each Context holds a status word;
+ * right after fmi2Instantiate (and fmi2Reset, which makes a new Python object) the shim hands the
+ * Python slave a writable memoryview of it (in the module _drive_fmu_status, keyed by its address,
+ * announced through fmi2SetString on the reserved value reference STATUS_WORD_VR, which is in no
+ * modelDescription). The slave (fmu_common/slave.py, DriveSlave.error) writes the worst status it
+ * logged there; the shim clears the word before forwarding a call and returns the worse of it and
+ * the binary's status. No extra Python crossing, and no ctypes on the Python side.
  *
  * Exceptions. After a Python exception pythonfmu releases the instance's Python objects (and
  * answers fmi2Fatal), then releases them again at fmi2FreeInstance: a double Py_DECREF, freed
@@ -26,39 +34,49 @@
  *
  * Thread states. pythonfmu wraps each call in PyGILState_Ensure/Release. In a host thread that has
  * no Python thread state (every C or C++ host; libcosim's worker threads) that creates and deletes
- * a thread state and its frame stack on every call (strace: one mmap/munmap pair per crossing;
- * two per FMI call with the extra status crossing this shim made before it had a status word).
- * The first time such a thread calls in after Python is initialized, the shim creates one state
- * for it (Ensure) and releases the GIL while keeping it (PyEval_SaveThread): the state's gilstate
- * counter stays >= 1, so pythonfmu's Ensure/Release only take and release the GIL. The state is
- * deleted when the thread exits (pthread key destructor). A thread that already has a state
- * (a Python host, e.g. FMPy through ctypes, or one kept by another FMU) is left alone. The Python
- * C API is looked up with dlsym(RTLD_DEFAULT): the shim does not link libpython (C hosts preload
- * it, as pythonfmu's binary needs).
+ * a thread state and its frame stack on every call (strace: one mmap/munmap pair per crossing).
+ * The first time such a thread calls in, the shim creates one state for it (Ensure) and releases
+ * the GIL while keeping it (PyEval_SaveThread): the state's gilstate counter stays >= 1, so
+ * pythonfmu's Ensure/Release only take and release the GIL. The state is deleted when the thread
+ * exits (a pthread key's destructor; on Windows a fiber-local slot's callback), with
+ * PyThreadState_DeleteCurrent: PyGILState_Release would need Python's own thread-local key, which
+ * glibc may have cleared before it calls this destructor. A thread that
+ * already has a state (a Python host, e.g. FMPy through ctypes, or one kept by another FMU) is
+ * left alone.
  *
- * Exit. pythonfmu keeps its Python state in a static std::shared_ptr, and resets it in its unload
- * hook (__attribute__((destructor)) -> finalizePythonInterpreter). Its binary is never unloaded
- * (glibc marks it NODELETE for its C++ "unique" symbols), so that hook runs only at exit, from
- * _dl_fini, after the exit handlers have already destroyed the shared_ptr (C++ static destructor,
- * __cxa_atexit): its control block is released a second time, a 128-byte block freed earlier
- * (valgrind: invalid read in finalizePythonInterpreter) that may belong to someone else by then
- * ("corrupted double-linked list" aborts at exit). Instances hold no reference to that state
- * (createInstance stores it in its fmu_data after the instance took its copy), so nothing the shim
- * keeps alive helps (the "parked instance" of the shim's earlier version did not). Instead,
- * right after loading the binary, the shim registers the binary's own finalizePythonInterpreter as
- * an exit handler: registered after the static destructor, it runs before it and empties the
- * shared_ptr, so the destructor and the unload hook both find it empty. The binary is loaded with
- * RTLD_NODELETE (what glibc does anyway), so that handler's code is there at exit whether or not
- * the host unloaded this shim.
+ * Exit (Linux). pythonfmu keeps its Python state in a static std::shared_ptr, and resets it in its
+ * unload hook (__attribute__((destructor)) -> finalizePythonInterpreter). Its binary is never
+ * unloaded (glibc marks it NODELETE for its C++ "unique" symbols), so that hook runs only at exit,
+ * from _dl_fini, after the exit handlers have already destroyed the shared_ptr (C++ static
+ * destructor, __cxa_atexit): its control block is released a second time, a 128-byte block freed
+ * earlier (valgrind: invalid read in finalizePythonInterpreter) that may belong to someone else by
+ * then ("corrupted double-linked list" aborts at exit). Right after loading the binary, the shim
+ * registers the binary's own finalizePythonInterpreter as an exit handler: registered after the
+ * static destructor, it runs before it and empties the shared_ptr, so the destructor and the
+ * unload hook both find it empty. The binary is loaded with RTLD_NODELETE (what glibc does
+ * anyway), so that handler's code is there at exit whether or not the host unloaded this shim.
  */
+#ifndef _WIN32
 #define _GNU_SOURCE
-#include <dlfcn.h>
-#include <pthread.h>
+#endif
 #include <stdarg.h>
 #include <stddef.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+
+#include "python_runtime.h"
+
+#ifdef _WIN32
+#include <windows.h>
+#define EXPORT __declspec(dllexport)
+#define INNER_NAME "pythonfmu-export.dll"
+#else
+#include <dlfcn.h>
+#include <pthread.h>
+#define EXPORT __attribute__((visibility("default")))
+#define INNER_NAME "libpythonfmu-export.so"
+#endif
 
 typedef void *fmi2Component;
 typedef void *fmi2ComponentEnvironment;
@@ -82,57 +100,69 @@ typedef struct {
     fmi2ComponentEnvironment componentEnvironment;
 } fmi2CallbackFunctions;
 
-#define EXPORT __attribute__((visibility("default")))
 /* Must match fmu_common.slave.STATUS_WORD_VR. */
 static const fmi2ValueReference STATUS_WORD_VR = 2147480001u;
+#define PyBUF_WRITE 0x200
 
-/* ------------------------------------------------------------------ loading pythonfmu's binary */
+/* ------------------------------------------------------------------ this binary and pythonfmu's */
+static char binary_dir[4096] = "";
 static void *inner = NULL;
-static char load_error[512] = "not loaded";
 
-/* The few Python C API functions the shim needs (see "Thread states"). */
-typedef enum { PyGILState_LOCKED, PyGILState_UNLOCKED } PyGILState_STATE;
-static struct {
-    int (*IsInitialized)(void);
-    void *(*GetThisThreadState)(void);
-    PyGILState_STATE (*Ensure)(void);
-    void (*Release)(PyGILState_STATE);
-    void *(*SaveThread)(void);
-    void (*RestoreThread)(void *);
-    void *none; /* &_Py_NoneStruct */
-} py;
-static pthread_key_t thread_state_key;
-static int have_thread_state_key = 0;
-
-extern int __cxa_atexit(void (*func)(void *), void *arg, void *dso_handle);
-
-static void release_thread_state(void *tstate)
+#ifdef _WIN32
+static void find_binary_dir(void)
 {
-    /* The thread exits: take its state back, and let the last Release delete it. */
-    if (py.IsInitialized()) {
-        py.RestoreThread(tstate);
-        py.Release(PyGILState_UNLOCKED);
+    HMODULE self;
+    wchar_t w[4096];
+    if (GetModuleHandleExW(GET_MODULE_HANDLE_EX_FLAG_FROM_ADDRESS | GET_MODULE_HANDLE_EX_FLAG_UNCHANGED_REFCOUNT,
+                           (LPCWSTR)&find_binary_dir, &self) &&
+        GetModuleFileNameW(self, w, 4096) > 0 &&
+        WideCharToMultiByte(CP_UTF8, 0, w, -1, binary_dir, (int)sizeof(binary_dir), NULL, NULL) > 0) {
+        char *slash = strrchr(binary_dir, '\\');
+        if (slash) *slash = 0;
     }
 }
 
-static void load(void)
+static int load_inner(char *why, size_t n)
+{
+    char path[4200];
+    wchar_t w[4200];
+    snprintf(path, sizeof(path), "%s\\" INNER_NAME, binary_dir);
+    MultiByteToWideChar(CP_UTF8, 0, path, -1, w, 4200);
+    inner = LoadLibraryExW(w, NULL, LOAD_WITH_ALTERED_SEARCH_PATH);
+    if (inner == NULL) {
+        snprintf(why, n,
+                 "cannot load %s (Windows error %lu; it needs the Microsoft Visual C++ 2015-2022 runtime, "
+                 "msvcp140.dll)", path, (unsigned long)GetLastError());
+        return -1;
+    }
+    return 0;
+}
+
+static void *sym(const char *name) { return inner ? (void *)GetProcAddress((HMODULE)inner, name) : NULL; }
+#else
+extern int __cxa_atexit(void (*func)(void *), void *arg, void *dso_handle);
+
+static void find_binary_dir(void)
 {
     Dl_info info;
-    char path[4096];
-    if (dladdr((void *)&load, &info) == 0 || info.dli_fname == NULL || strlen(info.dli_fname) >= sizeof(path) - 32) {
-        snprintf(load_error, sizeof(load_error), "cannot find the path of the FMU binary");
-        return;
+    if (dladdr((void *)&find_binary_dir, &info) != 0 && info.dli_fname != NULL) {
+        snprintf(binary_dir, sizeof(binary_dir), "%s", info.dli_fname);
+        char *slash = strrchr(binary_dir, '/');
+        if (slash) *slash = 0;
     }
-    strcpy(path, info.dli_fname);
-    char *slash = strrchr(path, '/');
-    strcpy(slash ? slash + 1 : path, "libpythonfmu-export.so");
+}
 
+static int load_inner(char *why, size_t n)
+{
+    char path[4200];
+    snprintf(path, sizeof(path), "%s/" INNER_NAME, binary_dir);
     void *already = dlopen(path, RTLD_NOW | RTLD_NOLOAD); /* loaded by an earlier copy of this shim */
     if (already != NULL) dlclose(already);
     inner = dlopen(path, RTLD_NOW | RTLD_LOCAL | RTLD_NODELETE);
     if (inner == NULL) {
-        snprintf(load_error, sizeof(load_error), "%s", dlerror());
-        return;
+        const char *e = dlerror();
+        snprintf(why, n, "cannot load %s: %s", path, e ? e : "?");
+        return -1;
     }
     void (*finalize)(void) = (void (*)(void))dlsym(inner, "finalizePythonInterpreter");
     if (already == NULL && finalize != NULL) {
@@ -140,24 +170,71 @@ static void load(void)
            with one is harmless in the x86-64 ABI. */
         __cxa_atexit((void (*)(void *))finalize, NULL, NULL);
     }
+    return 0;
+}
 
-    py.IsInitialized = (int (*)(void))dlsym(RTLD_DEFAULT, "Py_IsInitialized");
-    py.GetThisThreadState = (void *(*)(void))dlsym(RTLD_DEFAULT, "PyGILState_GetThisThreadState");
-    py.Ensure = (PyGILState_STATE(*)(void))dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
-    py.Release = (void (*)(PyGILState_STATE))dlsym(RTLD_DEFAULT, "PyGILState_Release");
-    py.SaveThread = (void *(*)(void))dlsym(RTLD_DEFAULT, "PyEval_SaveThread");
-    py.RestoreThread = (void (*)(void *))dlsym(RTLD_DEFAULT, "PyEval_RestoreThread");
-    py.none = dlsym(RTLD_DEFAULT, "_Py_NoneStruct");
-    if (py.IsInitialized && py.GetThisThreadState && py.Ensure && py.Release && py.SaveThread && py.RestoreThread) {
-        have_thread_state_key = pthread_key_create(&thread_state_key, release_thread_state) == 0;
+static void *sym(const char *name) { return inner ? dlsym(inner, name) : NULL; }
+#endif
+
+/* Python, then pythonfmu's binary: once per process for this FMU (a failure is tried again at the
+   next fmi2Instantiate, e.g. after the user set DRIVE_FMU_PYTHON). */
+static int ready(char *why, size_t n)
+{
+#ifdef _WIN32
+    static SRWLOCK mutex = SRWLOCK_INIT;
+    AcquireSRWLockExclusive(&mutex);
+#else
+    static pthread_mutex_t mutex = PTHREAD_MUTEX_INITIALIZER;
+    pthread_mutex_lock(&mutex);
+#endif
+    int result = 0;
+    if (inner == NULL) {
+        if (binary_dir[0] == 0) find_binary_dir();
+        result = python_start(binary_dir, why, n) == 0 ? load_inner(why, n) : -1;
+    }
+#ifdef _WIN32
+    ReleaseSRWLockExclusive(&mutex);
+#else
+    pthread_mutex_unlock(&mutex);
+#endif
+    return result;
+}
+
+/* ------------------------------------------------------------------ thread states */
+static __thread int thread_checked = 0;
+
+static void release_thread_state(void *tstate)
+{
+    /* The thread exits: take its state back and delete it. Not with PyGILState_Release: glibc may
+       already have cleared Python's own thread-local key of this thread (keys made before ours). */
+    if (tstate != NULL && python.IsInitialized()) {
+        python.Eval_RestoreThread(tstate);
+        python.ThreadState_Clear(tstate);
+        python.ThreadState_DeleteCurrent(); /* and releases the GIL */
     }
 }
 
-static void *sym(const char *name)
+#ifdef _WIN32
+static DWORD thread_state_slot = FLS_OUT_OF_INDEXES;
+static void WINAPI release_thread_state_fls(void *tstate) { release_thread_state(tstate); }
+static int keep_for_thread(void *tstate)
+{
+    static INIT_ONCE once = INIT_ONCE_STATIC_INIT;
+    if (InitOnceBeginInitialize(&once, 0, NULL, NULL)) {
+        thread_state_slot = FlsAlloc(release_thread_state_fls);
+        InitOnceComplete(&once, 0, NULL);
+    }
+    return thread_state_slot != FLS_OUT_OF_INDEXES && FlsSetValue(thread_state_slot, tstate);
+}
+#else
+static pthread_key_t thread_state_key;
+static int have_thread_state_key = 0;
+static void make_key(void) { have_thread_state_key = pthread_key_create(&thread_state_key, release_thread_state) == 0; }
+static int keep_for_thread(void *tstate)
 {
     static pthread_once_t once = PTHREAD_ONCE_INIT;
-    pthread_once(&once, load);
-    return inner ? dlsym(inner, name) : NULL;
+    pthread_once(&once, make_key);
+    return have_thread_state_key && pthread_setspecific(thread_state_key, tstate) == 0;
 }
 
 __attribute__((destructor)) static void unload(void)
@@ -166,17 +243,17 @@ __attribute__((destructor)) static void unload(void)
        then left to the interpreter. pythonfmu's binary stays loaded (see "Exit"). */
     if (have_thread_state_key) pthread_key_delete(thread_state_key);
 }
-
-static __thread int thread_checked = 0;
+#endif
 
 /* See "Thread states". Called before each forwarded call: after the first, one TLS read. */
 static inline void keep_thread_state(void)
 {
-    if (thread_checked || !have_thread_state_key || !py.IsInitialized()) return;
+    if (thread_checked) return;
     thread_checked = 1;
-    if (py.GetThisThreadState() != NULL) return; /* Python's own thread, or kept already */
-    py.Ensure();                                  /* a new state, gilstate counter 1, GIL held */
-    pthread_setspecific(thread_state_key, py.SaveThread()); /* GIL released, state kept */
+    if (python.GILState_GetThisThreadState() != NULL) return; /* Python's own thread, or kept already */
+    python.GILState_Ensure();                                /* a new state, gilstate counter 1, GIL held */
+    void *tstate = python.Eval_SaveThread();                 /* GIL released, state kept */
+    if (!keep_for_thread(tstate)) release_thread_state(tstate);
 }
 
 /* ------------------------------------------------------------------ instances */
@@ -192,13 +269,25 @@ typedef struct Context {
 #define INNER (((Context *)c)->component)
 #define ARGS(...) __VA_ARGS__
 
-/* The shim's own messages (no '%' in them: passed as the format, see filtered_logger). */
+/* Pass a text as the format, with '%' doubled and no arguments: right for printf-style host
+   loggers and readable for hosts that take the message as it is (ctypes callbacks). */
+static void log_text(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, const char *category,
+                     const char *text)
+{
+    char escaped[8192];
+    size_t j = 0;
+    for (size_t i = 0; text[i] != '\0' && j + 2 < sizeof(escaped); i++) {
+        if (text[i] == '%') escaped[j++] = '%';
+        escaped[j++] = text[i];
+    }
+    escaped[j] = '\0';
+    host->logger(host->componentEnvironment, name, status, category, escaped);
+}
+
 static void shim_log(Context *ctx, fmi2Status status, const char *message)
 {
-    if (ctx->host.logger != NULL) {
-        ctx->host.logger(ctx->host.componentEnvironment, ctx->name, status,
-                         status == fmi2Warning ? "logStatusWarning" : "logStatusError", message);
-    }
+    if (ctx->host.logger != NULL)
+        log_text(&ctx->host, ctx->name, status, status == fmi2Warning ? "logStatusWarning" : "logStatusError", message);
 }
 
 static void filtered_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
@@ -207,32 +296,34 @@ static void filtered_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2S
     Context *ctx = (Context *)env;
     if (ctx == NULL || ctx->host.logger == NULL) return;
     if (status < fmi2Warning && !ctx->logging_on) return;
-    char buffer[4096], escaped[8192];
+    char buffer[4096];
     va_list args;
     va_start(args, message);
     vsnprintf(buffer, sizeof(buffer), message, args);
     va_end(args);
-    /* Pass the text as the format with '%' doubled and no arguments: right for printf-style
-       host loggers and readable for hosts that take the message as it is (ctypes callbacks). */
-    size_t j = 0;
-    for (size_t i = 0; buffer[i] != '\0' && j + 2 < sizeof(escaped); i++) {
-        if (buffer[i] == '%') escaped[j++] = '%';
-        escaped[j++] = buffer[i];
-    }
-    escaped[j] = '\0';
-    ctx->host.logger(ctx->host.componentEnvironment, name, status, category, escaped);
+    log_text(&ctx->host, name, status, category, buffer);
 }
 
-/* Give the Python slave the address of this instance's status word (see "Status"). */
+/* Give the Python slave a view of this instance's status word (see "Status"). */
 static void bind_status_word(Context *ctx)
 {
     typedef fmi2Status (*set_t)(fmi2Component, const fmi2ValueReference *, size_t, const fmi2String *);
     set_t set = (set_t)sym("fmi2SetString");
-    char address[32];
-    fmi2String value = address;
-    snprintf(address, sizeof(address), "%p", (void *)&ctx->status);
-    if (set == NULL || set(ctx->component, &STATUS_WORD_VR, 1, &value) != fmi2OK) {
-        shim_log(ctx, fmi2Warning, "status shim: the slave did not take its status word; errors may read as OK");
+    char key[32];
+    fmi2String value = key;
+    snprintf(key, sizeof(key), "%p", (void *)&ctx->status);
+    int gil = python.GILState_Ensure();
+    void *bytes = python.MemoryView_FromMemory((char *)&ctx->status, (ptrdiff_t)sizeof(ctx->status), PyBUF_WRITE);
+    void *word = bytes ? python.Object_CallMethod(bytes, "cast", "s", "i") : NULL;
+    void *module = python.Import_AddModule("_drive_fmu_status"); /* borrowed */
+    void *words = module ? python.Module_GetDict(module) : NULL;  /* borrowed */
+    int kept = word != NULL && words != NULL && python.Dict_SetItemString(words, key, word) == 0;
+    if (word) python.DecRef(word);
+    if (bytes) python.DecRef(bytes);
+    if (!kept) python.Err_Clear();
+    python.GILState_Release(gil);
+    if (!kept || set == NULL || set(ctx->component, &STATUS_WORD_VR, 1, &value) != fmi2OK) {
+        shim_log(ctx, fmi2Warning, "the slave did not take its status word; errors may read as OK");
     }
 }
 
@@ -280,30 +371,34 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
 {
     typedef fmi2Component (*inst_t)(fmi2String, fmi2Type, fmi2String, fmi2String,
                                     const fmi2CallbackFunctions *, fmi2Boolean, fmi2Boolean);
-    inst_t f = (inst_t)sym("fmi2Instantiate");
-    if (functions == NULL) return NULL;
-    if (f == NULL) {
-        if (functions->logger != NULL) {
-            functions->logger(functions->componentEnvironment, instanceName, fmi2Fatal, "logStatusFatal",
-                              "cannot load libpythonfmu-export.so next to the FMU binary: %s", load_error);
+    const char *name = instanceName ? instanceName : "";
+    char why[4096];
+    if (ready(why, sizeof(why)) != 0) {
+        if (functions != NULL && functions->logger != NULL) {
+            log_text(functions, name, fmi2Error, "logStatusError", why);
+        } else {
+            fprintf(stderr, "%s: %s\n", name, why);
+            fflush(stderr);
         }
         return NULL;
     }
+    inst_t f = (inst_t)sym("fmi2Instantiate");
+    if (functions == NULL || f == NULL) return NULL;
     Context *ctx = (Context *)calloc(1, sizeof(Context));
     if (ctx == NULL) return NULL;
-    snprintf(ctx->name, sizeof(ctx->name), "%s", instanceName ? instanceName : "");
+    snprintf(ctx->name, sizeof(ctx->name), "%s", name);
     ctx->host = *functions;
     ctx->mine = *functions;
     ctx->mine.logger = filtered_logger;
     ctx->mine.stepFinished = NULL; /* no asynchronous doStep */
     ctx->mine.componentEnvironment = ctx;
     ctx->logging_on = loggingOn;
+    keep_thread_state();
     ctx->component = f(instanceName, fmuType, fmuGUID, fmuResourceLocation, &ctx->mine, visible, 1);
     if (ctx->component == NULL) {
         free(ctx);
         return NULL;
     }
-    keep_thread_state(); /* Python is initialized now */
     bind_status_word(ctx);
     return ctx;
 }
@@ -346,7 +441,7 @@ EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], s
     if (f == NULL || c == NULL || state == NULL) return fmi2Error;
     keep_thread_state();
     fmi2Status s = f(INNER, b, n, state);
-    if (s <= fmi2Warning && *state != NULL && *state == py.none) {
+    if (s <= fmi2Warning && *state != NULL && *state == python.none) {
         ((free_t)sym("fmi2FreeFMUstate"))(INNER, state);
         *state = NULL;
         shim_log((Context *)c, fmi2Error, "fmi2DeSerializeFMUstate: the bytes are not a state serialized by this FMU");

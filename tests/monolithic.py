@@ -59,7 +59,7 @@ def simulate_closed_loop(params: dict[str, Any], stop_time: float, h: float) -> 
     for k in range(n + 1):
         # an FMU's time after doStep(t_k-1, h) is t_k-1 + h, which may differ from k*h by an ulp
         t = 0.0 if k == 0 else (k - 1) * h + h
-        q1, w1, q2, w2 = state.y
+        q1, w1, q2, w2 = state.x
         x = (w2, q1 - q2, w1 - w2)
         ref = Reference(*reference.reference_signals(t, rp))
         m_load = reference.load_torque(t, rp)
