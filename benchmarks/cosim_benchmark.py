@@ -19,7 +19,7 @@ In one process, interleaved run by run, median of ``--runs``:
 4. **ClosedLoop.fmu** through ``fmpy.simulate_fmu`` (in a child process: the container embeds
    the same FMUs), timed inside the child;
 5. **libcosim**: ``paper``'s SSP, and ClosedLoop.fmu alone, in libcosim (child processes,
-   libpython preloaded; timed inside the child: libcosim's worker threads are host threads).
+   timed inside the child: libcosim's worker threads are host threads).
    ClosedLoop.fmu three ways: libcosim's default pool (one worker on this 2-core machine: the
    worker steps the FMU, the calling thread waits on a condition variable, some six futex calls
    per step); 0 workers (the calling thread steps it, as FMPy does); and the default pool with
@@ -53,7 +53,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from scenarios.catalog import SCENARIOS  # noqa: E402
-from scenarios.interop.hosts import fmusim, host_environment  # noqa: E402
+from scenarios.interop.hosts import fmusim  # noqa: E402
 from scenarios.paths import FMU_DIR  # noqa: E402
 
 H = 1e-3
@@ -228,7 +228,7 @@ def main() -> None:
     loop_ssp = single_fmu_ssp(FMU_DIR / "ClosedLoop.fmu", tmp)
     loop_ssp0 = single_fmu_ssp(FMU_DIR / "ClosedLoop.fmu", tmp, worker_threads=0)
     record = "plant.omega1,plant.omega2,plant.q2,switch.u,abc.theta1_hat,abc.theta2_hat"
-    host = host_environment()
+    host = None  # the FMUs need nothing of a host's environment
     cases = {
         "floor (5 trivial FMUs, fmpy loop)": lambda: child("floor", str(trivial), str(stop))[0],
         "monolithic (plain functions, no FMI)": lambda: child("monolithic", str(stop))[0],

@@ -9,12 +9,12 @@ For each directory of FMUs, with one FMU (``--model``, default ControlSwitch: th
   ``fmi2DoStep`` (h = 1 ms), called straight through ctypes; median of ``--rounds`` rounds of
   ``-n`` calls, in a child process per directory (FMUs of one name share their Python modules
   within a process).
-* **C host** (``fmi_call_host.c``, compiled here): the same two calls from a second thread with
-  no Python thread state, as libcosim's workers; ns per call, median of the rounds.
+* **C host** (``tests/hosts/fmu_host.c``, its ``threads:`` command): the same two calls from a
+  second thread with no Python thread state, as libcosim's workers; ns per call, median of the rounds.
   Under ``strace -f -c -e trace=mmap,munmap`` it gives mmap + munmap per FMI call (a run with
   the same set-up and no calls is subtracted).
 * **libcosim**: ``scenarios.interop.libcosim.run_libcosim("paper", stop_time=--libcosim-stop)``
-  (a child process with libpython preloaded), wall time and the child's user and system CPU time,
+  (a child process), wall time and the child's user and system CPU time,
   median of ``--libcosim-runs``; and, under strace, its mmap + munmap count.
 
 The machine is shared: compare the figures of one run of this script only.
@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import json
+import os
 import re
 import resource
 import shutil
@@ -39,9 +40,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from scenarios import build  # noqa: E402
-from scenarios.interop.hosts import host_environment  # noqa: E402
 from scenarios.interop.libcosim import DEFAULT_RECORD, run_libcosim, to_ns  # noqa: E402
 from scenarios.paths import FMU_DIR  # noqa: E402
+from tests import c_host  # noqa: E402
 
 
 def _output_vr(md) -> int:
@@ -91,9 +92,9 @@ def ctypes_cost_in_child(fmu: Path, n: int, rounds: int) -> tuple[float, float]:
 
 
 def compile_host(out_dir: Path) -> Path:
-    exe = out_dir / "fmi_call_host"
-    subprocess.run(["gcc", "-O2", "-Wall", "-o", str(exe), str(ROOT / "benchmarks" / "fmi_call_host.c"),
-                    "-ldl", "-lpthread"], check=True)
+    exe = c_host.build(out_dir)
+    if exe is None:
+        raise SystemExit("gcc is needed for the C host")
     return exe
 
 
@@ -108,24 +109,22 @@ def _strace_counts(cmd: list[str], env: dict[str, str], cwd: Path) -> int:
 
 
 def c_host_cost(exe: Path, fmu: Path, n: int, rounds: int, strace: bool) -> dict[str, float]:
-    from fmpy import extract, read_model_description
+    with tempfile.TemporaryDirectory() as tmp:
+        unzipped = c_host.extract(fmu, Path(tmp) / "fmu")
+        vr = unzipped.vr[unzipped.outputs[0]]
 
-    md = read_model_description(fmu)
-    unzipped = Path(extract(fmu))
-    try:
-        args = [str(unzipped), md.coSimulation.modelIdentifier, md.guid, str(_output_vr(md))]
-        env = host_environment()
-        proc = subprocess.run([str(exe), *args, str(n), str(rounds)], env=env, capture_output=True, text=True,
-                              check=True)
+        def command(calls: int, count: int) -> list[str]:
+            return [str(exe), "--fmu", str(unzipped.dir), unzipped.model, unzipped.guid, "bench", "init", "exit",
+                    f"threads:{vr}:{calls}:{count}", "free"]
+
+        proc = subprocess.run(command(n, rounds), env={}, capture_output=True, text=True, check=True)
         figures = {k: float(v) for k, v in re.findall(r"(\w+)=([\d.]+)", proc.stdout)}
         if strace and shutil.which("strace"):
             calls = figures["calls"]
-            with_calls = _strace_counts([str(exe), *args, str(n), str(rounds)], env, unzipped)
-            without = _strace_counts([str(exe), *args, "0", "1"], env, unzipped)
+            with_calls = _strace_counts(command(n, rounds), {}, unzipped.dir)
+            without = _strace_counts(command(0, 1), {}, unzipped.dir)
             figures["mmap_munmap_per_call"] = (with_calls - without) / calls
         return figures
-    finally:
-        shutil.rmtree(unzipped, ignore_errors=True)
 
 
 def libcosim_cost(fmu_dir: Path, stop: float, runs: int) -> dict[str, float]:
@@ -151,7 +150,7 @@ def libcosim_mmaps(fmu_dir: Path, stop: float) -> int:
         ssp = export_ssp(scenario, Path(tmp) / "paper.ssp", fmu_dir=fmu_dir, step=1e-3)
         cmd = [sys.executable, "-m", "scenarios.interop.libcosim", str(ssp), "--stop-time", repr(float(stop)),
                "--step-ns", str(to_ns(1e-3)), "--record", ",".join(DEFAULT_RECORD), "--out", str(Path(tmp) / "o.csv")]
-        return _strace_counts(cmd, host_environment(), Path(tmp))
+        return _strace_counts(cmd, dict(os.environ), Path(tmp))
 
 
 def main(argv: list[str] | None = None) -> int:

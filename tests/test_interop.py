@@ -105,19 +105,6 @@ def test_libcosim_refuses_enumerations_it_would_ignore(fmus):
         run_libcosim("paper-as-printed", stop_time=T)
 
 
-def test_host_environment_preloads_libpython():
-    import os
-    import sysconfig
-
-    from scenarios.interop.libcosim import host_environment
-
-    env = host_environment({"PYTHONPATH": "/x"})
-    lib = os.path.join(sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY"))
-    assert env["LD_PRELOAD"].split(":")[0] == lib
-    assert sysconfig.get_paths()["purelib"] in env["PYTHONPATH"].split(os.pathsep)
-    assert "/x" in env["PYTHONPATH"].split(os.pathsep)
-
-
 # ------------------------------------------------------------------------------------------ OMSimulator
 @needs_omsimulator
 @pytest.mark.parametrize("name", ["paper", "tracking"])
@@ -210,14 +197,13 @@ def test_closed_loop_container_in_fmusim_is_the_same_as_in_fmpy(closed_loops, tm
     overrides with its own: the container is built with the shortened scenario's instead.
     """
     from scenarios.build.container import build_closed_loop
-    from scenarios.interop.hosts import host_environment
 
     scenario = SCENARIOS["paper"].shortened(T)
     loop = build_closed_loop(tmp_path / "ClosedLoop.fmu", parameters=scenario.variant_parameters())
     out = tmp_path / "fmusim.csv"
     proc = subprocess.run([fmusim(), "--interface-type", "cs", "--stop-time", str(T), "--output-interval", "1e-3",
                            "--output-file", str(out), str(loop)],
-                          env=host_environment(), capture_output=True, text=True, timeout=300)
+                          env={}, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and out.exists(), proc.stdout[-2000:] + proc.stderr[-2000:]
     time, data = read_csv(out)
     names = {"omega1": "plant.omega1", "omega2": "plant.omega2", "q2": "plant.q2", "u_a": "switch.u",

@@ -21,7 +21,7 @@ import pytest
 from fmpy.fmi1 import FMICallException
 
 from scenarios.build import FMUS
-from scenarios.interop.hosts import host_environment
+from tests import c_host as c_host_module
 from tests.fmu_util import Instance
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -109,28 +109,21 @@ def test_many_instances_with_errors_in_one_process_exit_cleanly(fmus):
 
 @pytest.fixture(scope="module")
 def c_host(tmp_path_factory):
-    if shutil.which("gcc") is None:
-        pytest.skip("no C compiler")
-    exe = tmp_path_factory.mktemp("host") / "fmi_call_host"
-    subprocess.run(["gcc", "-O2", "-o", str(exe), str(ROOT / "benchmarks" / "fmi_call_host.c"), "-ldl",
-                    "-lpthread"], check=True)
+    exe = c_host_module.build(tmp_path_factory.mktemp("host"))
+    if exe is None:
+        pytest.skip("no C compiler (gcc)")
     return exe
 
 
 def test_c_host_thread_keeps_one_python_thread_state(fmus, c_host, tmp_path):
-    with zipfile.ZipFile(fmus["ControlSwitch"]) as z:
-        z.extractall(tmp_path)
-    inst = Instance(fmus["ControlSwitch"], "vr")
-    guid, vr = inst.md.guid, inst.vr["u"]
-    inst.free()
-    proc = subprocess.run([str(c_host), str(tmp_path), "ControlSwitch", guid, str(vr), "200", "3"],
-                          env=host_environment(), capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    figures = dict(re.findall(r"(\w+)=([\d.]+)", proc.stdout))
-    assert figures["kept_thread_state"] == "1", proc.stdout  # pythonfmu's Release did not delete it
-    # 50 threads made one call each and exited: their states were deleted with them
-    # (left: pythonfmu's own main thread state and this host's main thread).
-    assert int(figures["thread_states"]) <= 3, proc.stdout
+    switch = c_host_module.extract(fmus["ControlSwitch"], tmp_path / "switch")
+    run = c_host_module.run(c_host, [(switch, "sw")], ["init", "exit", f"threads:{switch.vr['u']}:200:3", "free"])
+    assert run.returncode == 0, run.stdout[-2000:]
+    figures = dict(re.findall(r"(\w+)=([\d.-]+)", run.answer("threads")))
+    assert figures["kept_thread_state"] == "1", run.stdout  # pythonfmu's Release did not delete it
+    # 50 threads made one call each and exited: their states were deleted with them (left: the
+    # state of the host's main thread, which started Python).
+    assert int(figures["thread_states"]) == 1, run.stdout
 
 
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="no valgrind")

@@ -138,7 +138,12 @@ static lib_t lib_open(const char *path, char *error, size_t n)
        search path. */
     int full = strchr(path, '\\') != NULL || strchr(path, '/') != NULL;
     lib_t lib = LoadLibraryExW(w, NULL, full ? LOAD_WITH_ALTERED_SEARCH_PATH : 0);
-    if (lib == NULL) win_error(error, n);
+    if (lib == NULL) {
+        if (GetLastError() == ERROR_MOD_NOT_FOUND)
+            snprintf(error, n, "not found");
+        else
+            win_error(error, n);
+    }
     return lib;
 }
 
@@ -466,7 +471,7 @@ static int try_library(const char *path, const char *label, notes_t *why, const 
     char error[512], version[64], home[PATH_LEN], search[3 * PATH_LEN], file[PATH_LEN];
     lib_t lib = lib_open(path, error, sizeof(error));
     if (lib == NULL) {
-        note(why, "%s: %s", label, strstr(error, "No such file") || strstr(error, "cannot open") ? "not found" : error);
+        note(why, "%s: %s", label, strstr(error, "No such file") ? "not found" : error);
         return -1;
     }
     int minor = version_of(lib, version, sizeof(version));

@@ -1,35 +1,13 @@
-"""The run-time environment of a non-Python FMI host (C/C++ tools) for the project's pythonfmu FMUs.
+"""Third-party FMI hosts the tests and benchmarks run the FMUs in, when they are installed.
 
-pythonfmu's binary does not link libpython: a C/C++ host (libcosim, OMSimulator, fmusim,
-Simulink, ...) must have it preloaded, and numpy must be importable by the embedded
-interpreter. A Python host (FMPy, libcosimpy in a Python process) needs neither.
+The FMUs need nothing of a host: each finds and starts its Python itself
+(``fmu_common/native/python_runtime.c``).
 """
 
 from __future__ import annotations
 
 import os
 import shutil
-import sysconfig
-
-from ..paths import ROOT
-
-
-def libpython() -> str:
-    """Path of the shared libpython of this interpreter (what a non-Python host must preload)."""
-    return os.path.join(sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY"))
-
-
-def host_environment(base: dict[str, str] | None = None) -> dict[str, str]:
-    """Environment for a host that loads the FMUs: libpython preloaded, this Python's site-packages on the path."""
-    env = dict(os.environ if base is None else base)
-    lib = libpython()
-    preload = [p for p in env.get("LD_PRELOAD", "").split(":") if p]
-    if lib not in preload:
-        env["LD_PRELOAD"] = ":".join([lib, *preload])
-    paths = [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"], str(ROOT)]
-    old = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
-    env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths + old))
-    return env
 
 
 def fmusim() -> str | None:

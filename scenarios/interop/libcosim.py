@@ -27,9 +27,8 @@ libcosim (the FMI Library it uses) ignores FMI 2.0 ``Enumeration`` variables: a 
 sets one (``abc.variant`` in ``paper-as-printed``) is refused here instead of silently run with
 the default. Boolean outputs cannot be recorded (libcosimc has no Boolean time series).
 
-The pythonfmu FMUs need libpython preloaded in a non-Python host and may take the process down
-when they fail, so :func:`run_libcosim` runs libcosim in a child process with the environment
-of :func:`host_environment`; :func:`run_ssp` is what that child runs.
+A failing FMU may take the process down, so :func:`run_libcosim` runs libcosim in a child
+process; :func:`run_ssp` is what that child runs.
 """
 
 from __future__ import annotations
@@ -47,7 +46,6 @@ import numpy as np
 from ..catalog import SCENARIOS, Scenario
 from ..paths import FMU_DIR
 from ..results import RunResult, read_csv, write_csv
-from .hosts import host_environment
 from .ssp import export_ssp
 
 NS = 1_000_000_000
@@ -72,7 +70,7 @@ def run_ssp(ssp: Path, stop_time: float, step_ns: int = DEFAULT_STEP_NS,
             record: list[str] | tuple[str, ...] = DEFAULT_RECORD, use_annotation: bool = False) -> RunResult:
     """Run an ``.ssp`` archive in libcosim *in this process* and return the recorded signals.
 
-    Needs :func:`host_environment` (libpython preloaded). Times are ``k * step_ns / 1e9``.
+    Times are ``k * step_ns / 1e9``.
     With ``use_annotation`` the algorithm is the SSD's own (its base step must be ``step_ns``;
     its number of worker threads applies), otherwise a fixed-step algorithm of ``step_ns``.
     """
@@ -179,8 +177,7 @@ def run_libcosim(scenario: Scenario | str, stop_time: float | None = None, step:
                "--stop-time", repr(float(scenario.stop_time)), "--step-ns", str(step_ns),
                "--record", ",".join(record), "--out", str(out),
                *(["--use-annotation"] if worker_threads is not None else [])]
-        proc = subprocess.run(cmd, env=host_environment(), capture_output=True, text=True, timeout=timeout,
-                              cwd=tmp)
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=tmp)
         if proc.returncode != 0 or not out.exists():
             tail = "\n".join((proc.stderr or proc.stdout).strip().splitlines()[-15:])
             raise LibcosimError(f"libcosim child exited with {proc.returncode}:\n{tail}")

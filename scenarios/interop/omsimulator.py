@@ -41,7 +41,6 @@ import numpy as np
 from ..catalog import Scenario
 from ..paths import FMU_DIR
 from ..results import RunResult, read_csv
-from .hosts import host_environment
 from .ssp import export_ssp
 
 
@@ -68,7 +67,7 @@ def run_omsimulator(scenario: Scenario, record: list[str] | tuple[str, ...], par
         ssp = export_ssp(scenario, Path(tmp) / f"{scenario.name}.ssp", params, fmu_dir=fmu_dir, step=step)
         result = Path(tmp) / "res.csv"
         proc = subprocess.run([binary, str(ssp), f"--stopTime={scenario.stop_time!r}", f"--resultFile={result}"],
-                              env=host_environment(), capture_output=True, text=True, timeout=timeout, cwd=tmp)
+                              capture_output=True, text=True, timeout=timeout, cwd=tmp)
         log = proc.stdout + proc.stderr
         errors = [line for line in log.splitlines() if line.startswith("error:")]
         if proc.returncode != 0 or errors or not result.exists():

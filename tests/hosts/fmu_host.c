@@ -4,19 +4,26 @@
  * runs a little script of FMI calls given on its command line, printing what each returned.
  * Built with gcc for Linux and with MinGW-w64 for Windows (run under Wine).
  *
- *     fmu_host [--fmu DIR MODEL GUID NAME] ... COMMAND ...
+ *     fmu_host [--parallel] [--no-logger] [--fmu DIR MODEL GUID NAME] ... COMMAND ...
  *
  * Each --fmu loads and instantiates one FMU (extracted into DIR) as instance NAME; the commands
- * then apply to the last one loaded unless prefixed with "@NAME:". Commands:
+ * then apply to the last one loaded unless prefixed with "@NAME:". With --parallel (Linux) the
+ * FMUs are instantiated at once, each from its own thread; with --no-logger the callbacks hold no
+ * logger (FMI asks for one; some hosts pass none). Commands:
  *     init                 fmi2SetupExperiment(t0 = 0) and fmi2EnterInitializationMode
  *     exit                 fmi2ExitInitializationMode
  *     real:VR=VALUE        fmi2SetReal (VALUE may be nan, inf, -inf)
  *     get:VR               fmi2GetReal
  *     dostep:T:H           one fmi2DoStep
  *     run:H:N:VR,VR,...    N fmi2DoSteps of H from t = 0 (after init/exit), each step's outputs
- *                          printed as "row t v1 v2 ..." with %.17g (all instances step together)
+ *                          printed as "row NAME t v1 v2 ..." with %.17g
  *     free                 fmi2Terminate (if initialized) and fmi2FreeInstance
  *     pythons              the number of CPython libraries mapped in the process
+ *     threads:VR:N:R       (Linux) on a second thread with no Python thread state, as libcosim's
+ *                          workers, R rounds of N fmi2GetReal(VR) and N fmi2DoStep(h = 1 ms);
+ *                          then 50 short-lived threads make one fmi2GetReal each. Prints the
+ *                          median ns per call, whether the second thread kept a Python thread
+ *                          state after its calls, and the thread states left after the 50
  * Every command prints "NAME COMMAND -> STATUS [value]"; the logger prints "log NAME STATUS message".
  * Exit code: 0, or 2 when an FMU could not be loaded or instantiated.
  */
@@ -33,6 +40,8 @@
 #define PLATFORM "win64"
 #else
 #include <dlfcn.h>
+#include <pthread.h>
+#include <time.h>
 #define LIB_SUFFIX ".so"
 #define PLATFORM "linux64"
 #endif
@@ -128,7 +137,22 @@ static int pythons(void)
     return count;
 }
 
-static int open_fmu(Fmu *f, const char *dir, const char *model, const char *guid, const char *name)
+#ifndef _WIN32
+typedef struct {
+    Fmu *f;
+    const char *guid, *uri;
+} Job;
+
+static void *instantiate_job(void *arg)
+{
+    Job *job = (Job *)arg;
+    job->f->c = job->f->instantiate(job->f->name, 1 /* fmi2CoSimulation */, job->guid, job->uri, &callbacks, 0, 0);
+    return NULL;
+}
+#endif
+
+static int open_fmu(Fmu *f, const char *dir, const char *model, const char *guid, const char *name, int defer,
+                    char *uri_out)
 {
     char path[4096], uri[4200];
 #ifdef _WIN32
@@ -155,11 +179,103 @@ static int open_fmu(Fmu *f, const char *dir, const char *model, const char *guid
     GET(get_real, "fmi2GetReal");
     GET(do_step, "fmi2DoStep");
 #undef GET
+    if (defer) {
+        snprintf(uri_out, 4200, "%s", uri);
+        return 0;
+    }
     f->c = f->instantiate(name, 1 /* fmi2CoSimulation */, guid, uri, &callbacks, 0, 0);
     printf("%s instantiate -> %s\n", name, f->c ? "ok" : "NULL");
     fflush(stdout);
     return f->c ? 0 : -1;
 }
+
+#ifndef _WIN32
+/* ------------------------------------------------------------------ threads: the shim's kept thread states */
+typedef struct {
+    Fmu *f;
+    unsigned vr;
+    long n, rounds;
+    double get_ns, step_ns;
+    int kept;
+} Probe;
+
+static double now_ns(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec * 1e9 + ts.tv_nsec;
+}
+
+static int by_value(const void *a, const void *b)
+{
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+static void *probe_thread(void *arg)
+{
+    Probe *p = (Probe *)arg;
+    double *g = calloc(p->rounds, sizeof(double)), *d = calloc(p->rounds, sizeof(double)), value, t = 0.0;
+    for (long r = 0; r < p->rounds; r++) {
+        double t0 = now_ns();
+        for (long i = 0; i < p->n; i++) p->f->get_real(p->f->c, &p->vr, 1, &value);
+        double t1 = now_ns();
+        for (long i = 0; i < p->n; i++, t += 1e-3) p->f->do_step(p->f->c, t, 1e-3, 1);
+        double t2 = now_ns();
+        g[r] = p->n ? (t1 - t0) / p->n : 0;
+        d[r] = p->n ? (t2 - t1) / p->n : 0;
+    }
+    qsort(g, p->rounds, sizeof(double), by_value);
+    qsort(d, p->rounds, sizeof(double), by_value);
+    p->get_ns = g[p->rounds / 2];
+    p->step_ns = d[p->rounds / 2];
+    free(g);
+    free(d);
+    void *(*this_thread_state)(void) = (void *(*)(void))dlsym(RTLD_DEFAULT, "PyGILState_GetThisThreadState");
+    p->kept = this_thread_state != NULL && this_thread_state() != NULL;
+    return NULL;
+}
+
+static void *one_call(void *arg)
+{
+    Probe *p = (Probe *)arg;
+    double value;
+    p->f->get_real(p->f->c, &p->vr, 1, &value);
+    return NULL;
+}
+
+static int count_thread_states(void)
+{
+    int (*ensure)(void) = (int (*)(void))dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
+    void (*release)(int) = (void (*)(int))dlsym(RTLD_DEFAULT, "PyGILState_Release");
+    void *(*interpreter)(void) = (void *(*)(void))dlsym(RTLD_DEFAULT, "PyInterpreterState_Main");
+    void *(*head)(void *) = (void *(*)(void *))dlsym(RTLD_DEFAULT, "PyInterpreterState_ThreadHead");
+    void *(*next)(void *) = (void *(*)(void *))dlsym(RTLD_DEFAULT, "PyThreadState_Next");
+    if (!ensure || !release || !interpreter || !head || !next) return -1;
+    int count = 0, gil = ensure();
+    for (void *t = head(interpreter()); t != NULL; t = next(t)) count++;
+    release(gil);
+    return count;
+}
+
+static void threads(Fmu *f, const char *spec)
+{
+    Probe p = {f, 0, 0, 1, 0.0, 0.0, 0};
+    char *rest;
+    p.vr = (unsigned)strtoul(spec, &rest, 10);
+    p.n = strtol(rest + 1, &rest, 10);
+    p.rounds = strtol(rest + 1, NULL, 10);
+    pthread_t thread;
+    pthread_create(&thread, NULL, probe_thread, &p);
+    pthread_join(thread, NULL);
+    for (int i = 0; i < 50; i++) {
+        pthread_create(&thread, NULL, one_call, &p);
+        pthread_join(thread, NULL);
+    }
+    printf("%s threads -> getReal_ns=%.0f doStep_ns=%.0f calls=%ld kept_thread_state=%d thread_states=%d\n", f->name,
+           p.get_ns, p.step_ns, 2 * p.n * p.rounds, p.kept, count_thread_states());
+}
+#endif
 
 static double number(const char *text)
 {
@@ -171,14 +287,38 @@ static double number(const char *text)
 
 int main(int argc, char **argv)
 {
-    Fmu fmus[16];
-    int n = 0, i = 1;
+    static Fmu fmus[16];
+    static char uris[16][4200];
+    const char *guids[16];
+    int n = 0, i = 1, parallel = 0;
     setvbuf(stdout, NULL, _IOLBF, 0);
+    if (i < argc && strcmp(argv[i], "--parallel") == 0) parallel = 1, i++;
+    if (i < argc && strcmp(argv[i], "--no-logger") == 0) callbacks.logger = NULL, i++;
     while (i + 4 < argc + 1 && strcmp(argv[i], "--fmu") == 0 && n < 16) {
-        if (open_fmu(&fmus[n], argv[i + 1], argv[i + 2], argv[i + 3], argv[i + 4]) != 0) return 2;
+        guids[n] = argv[i + 3];
+        if (open_fmu(&fmus[n], argv[i + 1], argv[i + 2], argv[i + 3], argv[i + 4], parallel, uris[n]) != 0) return 2;
         n++;
         i += 5;
     }
+#ifdef _WIN32
+    (void)guids;
+#else
+    if (parallel) {
+        pthread_t threads[16];
+        Job jobs[16];
+        for (int k = 0; k < n; k++) {
+            jobs[k] = (Job){&fmus[k], guids[k], uris[k]};
+            pthread_create(&threads[k], NULL, instantiate_job, &jobs[k]);
+        }
+        int failed = 0;
+        for (int k = 0; k < n; k++) {
+            pthread_join(threads[k], NULL);
+            printf("%s instantiate -> %s\n", fmus[k].name, fmus[k].c ? "ok" : "NULL");
+            failed |= fmus[k].c == NULL;
+        }
+        if (failed) return 2;
+    }
+#endif
     for (; i < argc; i++) {
         char *cmd = argv[i];
         Fmu *f = n ? &fmus[n - 1] : NULL;
@@ -226,19 +366,21 @@ int main(int argc, char **argv)
             S worst = 0;
             for (long k = 0; k <= steps && worst <= 1; k++) {
                 double t = (double)k * h;
-                for (int j = 0; j < n; j++) {
-                    if (k > 0) {
-                        S s = fmus[j].do_step(fmus[j].c, t - h, h, 1);
-                        if (s > worst) worst = s;
-                    }
+                if (k > 0) {
+                    S s = f->do_step(f->c, t - h, h, 1);
+                    if (s > worst) worst = s;
                 }
                 S s = f->get_real(f->c, vrs, m, values);
                 if (s > worst) worst = s;
-                printf("row %.17g", t);
+                printf("row %s %.17g", f->name, t);
                 for (size_t j = 0; j < m; j++) printf(" %.17g", values[j]);
                 printf("\n");
             }
             printf("%s run -> %d\n", f->name, worst);
+#ifndef _WIN32
+        } else if (strncmp(cmd, "threads:", 8) == 0) {
+            threads(f, cmd + 8);
+#endif
         } else if (strcmp(cmd, "free") == 0) {
             if (f->initialized) f->terminate(f->c);
             f->free_instance(f->c);
