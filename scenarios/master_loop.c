@@ -1,9 +1,9 @@
 /*
- * The master's step loop in C (scenarios/master.py, Master._simulate): the same FMI calls, in
- * the same order, with the same values as the generated Python step, without the Python
- * interpreter between them. The master compiles it on first use (gcc) and calls it through
- * ctypes.PyDLL, so the GIL stays held: the FMUs are Python FMUs, whose calls take it again at
- * once. Without a compiler the master runs the generated Python step instead.
+ * The master's step loop in C: the same FMI calls, in the same order, with the same values as
+ * the engine's Python loop (fmu_common/cosim/engine.py over the master's FMI backend), without
+ * the Python interpreter between them. The master compiles it on first use (gcc) and calls it
+ * through ctypes.PyDLL, so the GIL stays held: the FMUs are Python FMUs, whose calls take it
+ * again at once. Without a compiler the master runs the engine's Python loop instead.
  *
  * A program is an array of ops over the master's ctypes value arrays:
  *   CALL          status = fn(comp, vrs, n, values): fmi2Get* or fmi2Set*; worse than
@@ -14,7 +14,7 @@
  *   IF_CHANGED    the next n COPY_INT ops and the CALL after them run only when a source
  *                 differs from what was sent last (sent: the int array at ring), or never sent
  *   STEP          status = fmi2DoStep(comp, t, h, fmi2True)
- * and a record list of (src, is_int): one row of doubles per recorded step.
+ * and a record list of (src, is_int): one row of doubles per recorded step, into a block of rows.
  */
 #include <stddef.h>
 #include <stdint.h>
@@ -102,18 +102,18 @@ static int64_t run_ops(op_t *ops, int64_t n, double t, double h, double *step_s)
 }
 
 /*
- * Steps k = *k_io .. n_steps of Master._simulate's loop: evaluate, record every stride-th step
- * (and the last), transfer, doStep. It pauses after a record that makes *row_io a multiple of
- * check_every, before that step's transfer (the master checks those rows for divergence and
- * calls again with *after_record_io = 1 to go on), after max_steps doSteps (4: the master
- * handles a Ctrl-C between calls), after the last step, or at a failure: 0 done or paused for
- * the check, 1 an evaluate op failed, 2 a transfer op, 3 a doStep (*fail_op its index, *k_io
- * the step). With step_s (or NULL), each component's doStep wall time is added up [s].
+ * Steps k = *k_io .. n_steps of the master's loop: evaluate, record every stride-th step (and
+ * the last) into row *row_io of the block (times, rows), transfer, doStep. It pauses when the
+ * block holds `block` rows, before that step's transfer (the master checks and keeps the block
+ * and calls again with *row_io = 0 and *after_record_io = 1 to go on), after max_steps doSteps
+ * (4: the master handles a Ctrl-C between calls), after the last step, or at a failure: 0 done
+ * or paused for the block, 1 an evaluate op failed, 2 a transfer op, 3 a doStep (*fail_op its
+ * index, *k_io the step). With step_s (or NULL), each component's doStep wall time is added up [s].
  */
 int master_loop(op_t *eval, int64_t n_eval, op_t *transfer, int64_t n_transfer, op_t *steps, int64_t n_step_ops,
                 const rec_t *rec, int64_t n_rec, double *times, double *rows, int64_t *k_io, int *after_record_io,
                 int64_t n_steps, int64_t stride, double step, int64_t step_ns, int ns_grid, int64_t *row_io,
-                int64_t check_every, int64_t max_steps, double *step_s, int64_t *fail_op) {
+                int64_t block, int64_t max_steps, double *step_s, int64_t *fail_op) {
     int64_t row = *row_io, stepped = 0;
     int resume = *after_record_io;
     *after_record_io = 0;
@@ -131,7 +131,7 @@ int master_loop(op_t *eval, int64_t n_eval, op_t *transfer, int64_t n_transfer, 
                 for (int64_t j = 0; j < n_rec; j++)
                     r[j] = rec[j].is_int ? (double)*(const int *)rec[j].src : *(const double *)rec[j].src;
                 row++;
-                if (row % check_every == 0) {
+                if (row == block) {
                     *k_io = k, *row_io = row, *after_record_io = 1;
                     return 0;
                 }

@@ -1,13 +1,11 @@
 """The master's step loop in C (``master_loop.c``): its build, and the programs it runs.
 
-:class:`scenarios.master.Master` can generate each step as straight-line Python over ctypes;
-:func:`loop` compiles the same loop in C once (gcc, cached beside the extracted FMUs) and
-:func:`program`, :func:`step_program` and :func:`record_program` translate the master's ops
-into its programs: the same FMI calls, in the same order, with the same values, so results
-are identical bit for bit. A step of ``paper`` costs about 90 µs here in this loop against
-122 µs in the generated Python (19 FMI calls a step; the FMUs' own Python also runs faster
-with less other code between their calls). Without a C compiler :func:`loop` returns None
-and the master runs the generated Python.
+:class:`scenarios.master.Master` runs the engine of :mod:`fmu_common.cosim.engine` over the
+FMUs' FMI calls. :func:`loop` compiles the same loop in C once (gcc, cached beside the
+extracted FMUs) and :func:`program` translates the engine's compiled parts into its ops: the
+same FMI calls, in the same order, with the same values, so results are identical bit for bit
+(``tests/test_master.py``). Without a C compiler :func:`loop` returns None and the master runs
+the engine's Python loop.
 """
 
 from __future__ import annotations
@@ -18,13 +16,16 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from fmu_common.cosim.engine import Part
+
 SOURCE = Path(__file__).with_name("master_loop.c")
 CALL, COPY_REAL, COPY_INT, RING, IF_CHANGED, STEP = range(1, 7)
-#: doSteps per call of the loop at most: Python handles a Ctrl-C between calls (some 0.1 s here).
+#: doSteps per call of the loop at most: Python handles a Ctrl-C between calls (some 0.1 s).
 MAX_STEPS = 1024
 
 
@@ -49,7 +50,7 @@ def loop(cache_dir: Path) -> Any | None:
     """``master_loop`` of the compiled library (built into ``cache_dir`` on first use), or None.
 
     None when gcc is missing, the build fails or ``cache_dir`` cannot hold the library (read-only,
-    not a folder): the master then runs its generated Python step.
+    not a folder): the master then runs the engine's Python loop.
     """
     digest = hashlib.sha256(SOURCE.read_bytes()).hexdigest()[:16]
     if digest not in _LOOPS:
@@ -97,57 +98,55 @@ class Program:
 
     ops: Any
     n: int
-    failures: list[tuple[Any, str] | None]
+    failures: list[tuple[str, str] | None]
     keep: list[Any]  # ctypes objects the ops point into
 
 
-def program(ops: list[tuple], function: Any, handle: Any) -> Program | None:
-    """The C program of the master's ``ops`` (as :meth:`Master._compile` takes them), or None if unsupported.
+def program(parts: Sequence[Part]) -> Program | None:
+    """The C program of the engine's compiled ``parts`` (FMI backend), or None if it has an op C lacks.
 
-    ``function(comp, name)`` gives the FMU's raw function ``name``; ``handle(comp)`` its fmi2Component.
-    An op is ``("get" | "set", comp, parts)``, a part ``(f, vrs, n, buf, what, copies, sent)``
-    with copies ``(j, src_buf, src_i, ring)`` (``ring`` a prefilled deque of a delayed
-    connection) and ``sent`` the last values of a change-only set.
+    A part's batch carries ``native = (function, fmi2Component)`` and ctypes ``vrs`` and
+    ``buffer`` arrays; its copies read ctypes arrays; a delayed copy's ring is a prefilled deque.
     """
     out: list[Op] = []
-    failures: list[tuple[Any, str] | None] = []
+    failures: list[tuple[str, str] | None] = []
     keep: list[Any] = []
-    for _kind, comp, parts in ops:
-        c = handle(comp)
-        for f, vrs, n, buf, what, copies, sent in parts:
-            fn = ctypes.cast(function(comp, f.__name__), ctypes.c_void_p).value
-            if sent is not None:
-                last = (ctypes.c_int * len(copies))()
-                keep.append(last)
-                out.append(Op(IF_CHANGED, None, None, None, None, ctypes.addressof(last), len(copies), 0))
-                failures.append(None)
-            for j, src_buf, src_i, ring in copies:
-                if ring is not None:
-                    if _is_int(buf) or _is_int(src_buf):
-                        return None  # a delayed Integer or Boolean: the Python loop
-                    values = (ctypes.c_double * ring.maxlen)(*([ring[0]] * ring.maxlen))
-                    keep.append(values)
-                    out.append(Op(RING, None, None, _address(buf, j), _address(src_buf, src_i),
-                                  ctypes.addressof(values), ring.maxlen, 0))
-                else:
-                    if _is_int(buf) != _is_int(src_buf):
-                        return None
-                    out.append(Op(COPY_INT if _is_int(buf) else COPY_REAL, None, None, _address(buf, j),
-                                  _address(src_buf, src_i), None, 0, 0))
-                failures.append(None)
-            out.append(Op(CALL, fn, c, ctypes.addressof(vrs), ctypes.addressof(buf), None, n, 0))
-            failures.append((comp, what))
+    for part in parts:
+        batch = part.batch
+        fn, comp, vrs = batch.native
+        buf = batch.buffer
+        if part.sent is not None:
+            last = (ctypes.c_int * len(part.copies))()
+            keep.append(last)
+            out.append(Op(IF_CHANGED, None, None, None, None, ctypes.addressof(last), len(part.copies), 0))
+            failures.append(None)
+        for copy in part.copies:
+            src_buf, src_i = copy.source
+            if copy.ring is not None:
+                if _is_int(buf) or _is_int(src_buf):
+                    return None  # a delayed Integer or Boolean: the Python loop
+                values = (ctypes.c_double * copy.ring.maxlen)(*([copy.ring[0]] * copy.ring.maxlen))
+                keep.append(values)
+                out.append(Op(RING, None, None, _address(buf, copy.index), _address(src_buf, src_i),
+                              ctypes.addressof(values), copy.ring.maxlen, 0))
+            else:
+                if _is_int(buf) != _is_int(src_buf):
+                    return None
+                out.append(Op(COPY_INT if _is_int(buf) else COPY_REAL, None, None, _address(buf, copy.index),
+                              _address(src_buf, src_i), None, 0, 0))
+            failures.append(None)
+        out.append(Op(CALL, fn, comp, ctypes.addressof(vrs), ctypes.addressof(buf), None, len(batch.names), 0))
+        failures.append((part.comp, batch.what))
     return Program((Op * max(1, len(out)))(*out), len(out), failures, keep)
 
 
-def step_program(comps: list[Any], function: Any, handle: Any) -> Program:
-    """The doStep of each component, in order."""
-    ops = [Op(STEP, ctypes.cast(function(comp, "fmi2DoStep"), ctypes.c_void_p).value, handle(comp), None, None, None,
-              0, 0) for comp in comps]
-    return Program((Op * max(1, len(ops)))(*ops), len(ops), [(comp, "doStep") for comp in comps], [])
+def step_program(steps: Sequence[tuple[str, int, int]]) -> Program:
+    """The doStep of each component, in order: ``(name, fmi2DoStep address, fmi2Component)``."""
+    ops = [Op(STEP, fn, comp, None, None, None, 0, 0) for _name, fn, comp in steps]
+    return Program((Op * max(1, len(ops)))(*ops), len(ops), [(name, "doStep") for name, _f, _c in steps], [])
 
 
-def record_program(sources: list[tuple[Any, int]]) -> Any:
+def record_program(sources: Sequence[tuple[Any, int]]) -> Any:
     """The recorded values: (array, index) of each, in the recorded order."""
     recs = [Rec(_address(buf, i), _is_int(buf)) for buf, i in sources]
     return (Rec * max(1, len(recs)))(*recs)

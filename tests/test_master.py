@@ -37,7 +37,7 @@ def test_master_matches_monolithic_reference(fmus, name):
 
 def test_evaluation_order_follows_dependencies(fmus):
     scenario = SCENARIOS["paper"]
-    plan = _master(scenario)._plan
+    plan = _master(scenario).plan
     reads = [(comp, var) for comp, _sets, gets in plan for var in gets]
     at = reads.index
     assert at(("plant", "omega1")) < at(("pid", "u")) < at(("switch", "u"))
