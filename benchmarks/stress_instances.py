@@ -20,7 +20,7 @@ run after every 10th instance. It prints one summary line.
 ``instances`` runs ``--procs`` probes at once with their output piped, ``--rounds`` times, and
 counts the processes that did not exit with 0 (negative code: killed by that signal, -6 is the
 glibc heap-corruption abort). ``closed-loop`` runs ``fmpy simulate fmus/ClosedLoop.fmu`` (the
-fmu-manipulation-toolbox container of the five FMUs) ``--runs`` times, ``--jobs`` at once, and
+closed loop as one FMU) ``--runs`` times, ``--jobs`` at once, and
 counts the runs that did not exit with 0; each run's output goes to a file. Before the
 exit-time fix, ``closed-loop --fmu fmus/ClosedLoopExternalReference.fmu --stop-time 2`` aborted
 ("corrupted double-linked list", after the results were written) in 38 runs of 100; with the

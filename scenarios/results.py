@@ -32,9 +32,17 @@ def write_csv(path: Path, result: RunResult) -> Path:
     return path
 
 
+_BOOLEANS = {"true": 1.0, "false": 0.0}
+
+
+def _number(text: str) -> float:
+    value = _BOOLEANS.get(text.strip().lower())
+    return float(text) if value is None else value
+
+
 def read_csv(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Time and signals of a CSV with a (quoted) header and time in the first column."""
+    """Time and signals of a CSV with a (quoted) header and time in the first column (Booleans as 1 and 0)."""
     with path.open() as f:
         header = [h.strip().strip('"') for h in f.readline().split(",")]
-    table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, converters=_number)
     return table[:, 0], {h: table[:, i] for i, h in enumerate(header) if i > 0}

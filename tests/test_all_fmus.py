@@ -122,6 +122,8 @@ MOVING = {
     "ReferenceGenerator": {"amplitude": 2.0, "period": 0.2, "M_step": 0.1, "t_load": 0.08},
     "Sensors": {"q1": 1.0, "q2": 0.5, "omega1": 3.0, "tacho": True, "angle_noise": 1e-3},
     "DriveObserver": {"u_a": 3.0, "q1_m": 0.01, "q2_m": -0.01},
+    "ClosedLoop": {"switch.t_switch": 0.05, "ref.amplitude": 5.0, "ref.period": 0.4, "M_load": 0.01},
+    "ClosedLoopExternalReference": {"switch.t_switch": 0.05, "y_d": 10.0, "dy_d": 1.0, "M_load": 0.01},
 }
 
 
@@ -159,6 +161,8 @@ OTHER = {
     "ReferenceGenerator": {"amplitude": 5.0, "period": 0.05},
     "Sensors": {"q1": -2.0, "q2": 0.3, "omega1": -1.0, "tacho": True, "angle_noise": 2e-3, "seed": 7},
     "DriveObserver": {"u_a": -2.0, "J1": 2e-3},
+    "ClosedLoop": {"switch.t_switch": 0.02, "plant.delta": 0.04, "ref.y0": -5.0},
+    "ClosedLoopExternalReference": {"switch.t_switch": 0.08, "y_d": -3.0, "plant.alpha": 0.1},
 }
 
 

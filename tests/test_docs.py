@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from scenarios.build.docs import BEGIN, variables_markdown
+from scenarios.build.docs import begin, variables_markdown
 from scenarios.build.fmus import FMUS
 from scenarios.paths import ROOT
 
@@ -18,7 +18,7 @@ def test_tables_name_every_variable() -> None:
     """The generator is not vacuous: every declared variable has its row, with its rule where it has one."""
     spec = next(s for s in FMUS if s.model_identifier == "DrivePlant")
     section = variables_markdown(spec)
-    assert section.startswith(BEGIN)
+    assert section.startswith(begin("DrivePlant"))
     for name in ("J1", "delta", "u_a", "M_load", "omega1", "Ir", "stick"):
         assert f"| `{name}` |" in section
     assert "| `J1` | parameter, fixed | Real | kg.m2 | 0.001 | > 0 |" in section

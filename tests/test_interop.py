@@ -28,8 +28,6 @@ needs_libcosim = pytest.mark.skipif(importlib.util.find_spec("libcosimpy") is No
 needs_omsimulator = pytest.mark.skipif(
     omsimulator() is None,
     reason="OMSimulator not found (set OMSIMULATOR or PATH; it builds from source: scenarios/interop/omsimulator.py)")
-needs_toolbox = pytest.mark.skipif(importlib.util.find_spec("fmu_manipulation_toolbox") is None,
-                                   reason="fmu-manipulation-toolbox is not installed (pip install -e '.[test]')")
 
 
 # ------------------------------------------------------------------------------------------ SSP
@@ -120,112 +118,52 @@ def test_omsimulator_runs_the_exported_ssp_as_the_master_gauss_seidel(fmus, name
     assert max_scaled_difference(oms.data, gs.data, COMPARED) <= 1e-8
 
 
-# ------------------------------------------------------------------------------------------ container
-@pytest.fixture(scope="module")
-def closed_loops(fmus, tmp_path_factory):
-    pytest.importorskip("fmu_manipulation_toolbox")
-    from scenarios.build.container import build_closed_loop
-
-    out = tmp_path_factory.mktemp("container")
-    return {ref: build_closed_loop(out, ref) for ref in ("internal", "external")}
+# ------------------------------------------------------------------------------------------ ClosedLoop.fmu
+needs_fmusim = pytest.mark.skipif(fmusim() is None, reason="fmusim not found (set FMUSIM or PATH; it builds from "
+                                  "modelica/Reference-FMUs v0.0.39: scenarios/interop/hosts.py)")
 
 
-def _fmpy_simulate(fmu, out, *extra):
-    proc = subprocess.run([sys.executable, "-m", "fmpy", "simulate", str(fmu), "--stop-time", str(T),
-                           "--step-size", "1e-3", "--output-interval", "1e-3", "--output-file", str(out), *extra],
-                          capture_output=True, text=True, timeout=300)
-    rows = len(out.read_text().splitlines()) if out.exists() else None
-    assert proc.returncode == 0, f"rc {proc.returncode}, output rows {rows}: {proc.stderr}{proc.stdout}"
-    time, data = read_csv(out)
-    names = {"omega1": "plant.omega1", "omega2": "plant.omega2", "q2": "plant.q2", "u_a": "switch.u",
-             "theta1_hat": "abc.theta1_hat", "theta2_hat": "abc.theta2_hat"}
-    return time, {names[k]: v for k, v in data.items() if k in names}
-
-
-@needs_toolbox
-def test_closed_loop_container_is_valid(closed_loops):
-    from fmpy import read_model_description
-    from fmpy.validation import validate_fmu
-
-    for path in closed_loops.values():
-        assert validate_fmu(str(path)) == []
-    md = read_model_description(str(closed_loops["internal"]))
-    by_causality = {}
-    for v in md.modelVariables:
-        by_causality.setdefault(v.causality, set()).add(v.name)
-    assert by_causality["input"] == {"M_load"}
-    assert {"omega1", "q2", "omega2", "u_a", "theta1_hat", "theta2_hat", "y_d"} <= by_causality["output"]
-    assert {"t_switch", "y0", "amplitude", "period"} <= by_causality["parameter"]
-    start = {v.name: v.start for v in md.modelVariables}
-    assert float(start["t_switch"]) == 50.0 and float(start["y0"]) == 10.0  # the paper's parameters
-    ext = read_model_description(str(closed_loops["external"]))
-    assert {v.name for v in ext.modelVariables if v.causality == "input"} == {"y_d", "dy_d", "d2y_d", "d3y_d",
-                                                                               "M_load"}
-
-
-@needs_toolbox
-@pytest.mark.parametrize("case", ["paper", "tracking", "external"])
-def test_closed_loop_container_is_the_master_jacobi(closed_loops, tmp_path, case):
-    name = "tracking" if case == "tracking" else "paper"
-    scenario = SCENARIOS[name].shortened(T)
-    start = ["--start-values", "t_switch", repr(scenario.parameters["switch.t_switch"])]
-    if case == "tracking":
-        start += ["y0", "0", "amplitude", "10", "period", "10"]
-    if case == "external":
-        inputs = tmp_path / "in.csv"
-        inputs.write_text('"time","y_d","dy_d","d2y_d","d3y_d","M_load"\n0,10,0,0,0,0\n2,10,0,0,0,0\n')
-        start += ["--input-file", str(inputs)]
-    fmu = closed_loops["external" if case == "external" else "internal"]
-    time, data = _fmpy_simulate(fmu, tmp_path / "out.csv", *start)
-    # The container runs the master's Jacobi scheme at its internal step, with time k*h
-    # (not libcosim's nanoseconds)
-    from scenarios.build.container import STEP
-
-    jacobi = run_master(scenario, "jacobi", time_grid="kh", step=STEP, output_interval=1e-3)
-    np.testing.assert_array_equal(time, jacobi.time)
-    assert max_scaled_difference(data, jacobi.data, COMPARED) <= 1e-9  # measured: 0 (bit for bit)
-    assert max_scaled_difference(data, run_master(scenario, "gauss-seidel").data, COMPARED) > 1e-4
-
-
-@needs_toolbox
-@pytest.mark.skipif(fmusim() is None, reason="fmusim not found (set FMUSIM or PATH; it builds from "
-                    "modelica/Reference-FMUs v0.0.39: scenarios/interop/hosts.py)")
-def test_closed_loop_container_in_fmusim_is_the_same_as_in_fmpy(closed_loops, tmp_path):
-    """A C host (its calls come from a thread without a Python thread state): the same result.
-
-    fmusim sets start values before fmi2SetupExperiment, which the toolbox's container then
-    overrides with its own: the container is built with the shortened scenario's instead.
-    """
-    from scenarios.build.container import build_closed_loop
-
+@needs_fmusim
+def test_closed_loop_fmu_in_fmusim_is_the_master_gauss_seidel(fmus, tmp_path):
+    """A C host with no environment at all, its start values set before fmi2SetupExperiment: the master's run."""
     scenario = SCENARIOS["paper"].shortened(T)
-    loop = build_closed_loop(tmp_path / "ClosedLoop.fmu", parameters=scenario.variant_parameters())
     out = tmp_path / "fmusim.csv"
     proc = subprocess.run([fmusim(), "--interface-type", "cs", "--stop-time", str(T), "--output-interval", "1e-3",
-                           "--output-file", str(out), str(loop)],
+                           "--start-value", "switch.t_switch", repr(scenario.parameters["switch.t_switch"]),
+                           "--output-file", str(out), str(fmus["ClosedLoop"])],
                           env={}, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and out.exists(), proc.stdout[-2000:] + proc.stderr[-2000:]
     time, data = read_csv(out)
-    names = {"omega1": "plant.omega1", "omega2": "plant.omega2", "q2": "plant.q2", "u_a": "switch.u",
-             "theta1_hat": "abc.theta1_hat", "theta2_hat": "abc.theta2_hat"}
-    jacobi = run_master(scenario, "jacobi", time_grid="kh", output_interval=1e-3)
-    np.testing.assert_allclose(time, jacobi.time, atol=1e-12)
-    assert max_scaled_difference({names[k]: v for k, v in data.items() if k in names}, jacobi.data,
-                                 COMPARED) <= 1e-12  # fmusim writes 16 digits
+    gs = run_master(scenario, "gauss-seidel")
+    np.testing.assert_allclose(time, gs.time, atol=1e-12)
+    assert max_scaled_difference(data, gs.data, COMPARED) <= 1e-12  # fmusim writes 16 digits
 
 
-@needs_toolbox
-def test_closed_loop_container_holds_the_band_for_100_s(closed_loops, tmp_path):
-    """What a user runs: `fmpy simulate fmus/ClosedLoop.fmu --stop-time 100` (1 ms, Jacobi inside)."""
+def test_closed_loop_fmu_holds_the_band_for_100_s(fmus, tmp_path):
+    """What a user runs: `fmpy simulate fmus/ClosedLoop.fmu --stop-time 100`."""
     out = tmp_path / "out.csv"
-    proc = subprocess.run([sys.executable, "-m", "fmpy", "simulate", str(closed_loops["internal"]), "--stop-time",
+    proc = subprocess.run([sys.executable, "-m", "fmpy", "simulate", str(fmus["ClosedLoop"]), "--stop-time",
                            "100", "--output-file", str(out)], capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-2000:]
     time, data = read_csv(out)
     after = time >= 50.0
-    error = np.abs(data["omega2"][after] - data["y_d"][after])
+    error = np.abs(data["plant.omega2"][after] - data["ref.y_d"][after])
     assert error.max() <= 0.01 * 10.0, error.max()  # the ±1 % band of y_d = 10 rad/s from the switch on
-    assert np.abs(np.diff(data["u_a"][after])).max() < 0.1  # no chatter
+    assert np.abs(np.diff(data["switch.u"][after])).max() < 0.1  # no chatter
+
+
+@needs_omsimulator
+def test_omsimulator_runs_the_closed_loop_fmu_without_an_error(fmus, tmp_path):
+    """One FMU in OMSimulator (the paper's full 100 s loop, run 2 s): no error in its log, one time column."""
+    from scenarios.interop.omsimulator import omsimulator
+
+    result = tmp_path / "res.csv"
+    proc = subprocess.run([omsimulator(), str(fmus["ClosedLoop"]), f"--stopTime={T!r}", "--resultFile=" + str(result),
+                           "--mode=cs"], env={}, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0 and "error" not in log.lower(), log[-3000:]
+    header = result.read_text().splitlines()[0]
+    assert header.split(",").count('"time"') + header.split(",").count("time") == 1, header
 
 
 # ------------------------------------------------------------------------------------------ cross-check

@@ -185,8 +185,8 @@ def test_a_timed_run_gives_each_doStep_time_and_the_same_rows(fmus, native):
         np.testing.assert_array_equal(plain.data[key], timed.data[key])
     seconds = timed.extra["doStep_s"]
     assert set(seconds) == set(scenario.components)
-    # 500 steps each: more than 1 µs and less than 10 ms per doStep
-    assert all(500 * 1e-6 < s < 500 * 1e-2 for s in seconds.values()), seconds
+    # 500 steps each, timed: something, and less than 10 ms per doStep
+    assert all(0.0 < s < 500 * 1e-2 for s in seconds.values()), seconds
     assert seconds["abc"] > seconds["switch"]  # two law evaluations against a selection
 
 

@@ -33,6 +33,8 @@ INPUTS = {
     "ReferenceGenerator": {},
     "Sensors": {"q1": 0.5, "q2": 0.4, "omega1": 3.0},
     "DriveObserver": {"q1_m": 0.01, "q2_m": 0.005, "u_a": 2.0},
+    "ClosedLoop": {"M_load": 0.01},
+    "ClosedLoopExternalReference": {"y_d": 10.0, "dy_d": 1.0},
 }
 
 

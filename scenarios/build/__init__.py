@@ -1,8 +1,8 @@
-"""The FMU build (``python -m scenarios build``): the project's pythonfmu FMUs, then the containers.
+"""The FMU build (``python -m scenarios build``): every FMU of the project into ``fmus/``.
 
-:mod:`scenarios.build.fmus` builds each pythonfmu FMU (vendored code, the binary of fmu_common/native, readme);
-:mod:`scenarios.build.container` embeds them in the closed-loop containers. The output goes
-to :data:`scenarios.paths.FMU_DIR` (``fmus/``).
+:mod:`scenarios.build.fmus` builds each pythonfmu FMU (vendored code, the binary of
+``fmu_common/native``, readme); :mod:`scenarios.build.closed_loop` writes what the closed loop as
+one FMU holds, from the catalog. The output goes to :data:`scenarios.paths.FMU_DIR` (``fmus/``).
 """
 
 from __future__ import annotations
@@ -11,29 +11,24 @@ import tempfile
 from pathlib import Path
 
 from ..paths import FMU_DIR
-from .container import CONTAINERS, build_closed_loop
 from .fmus import FMUS, FmuSpec, build_fmu, compile_binaries
 
-__all__ = ["CONTAINERS", "FMUS", "FmuSpec", "build_all", "missing_fmus", "model_identifiers"]
+__all__ = ["FMUS", "FmuSpec", "build_all", "missing_fmus", "model_identifiers"]
 
 
 def model_identifiers() -> list[str]:
-    """Every FMU the build makes: the pythonfmu FMUs, then the containers."""
-    return [s.model_identifier for s in FMUS] + list(CONTAINERS)
+    """Every FMU the build makes."""
+    return [s.model_identifier for s in FMUS]
 
 
 def build_all(dest: Path = FMU_DIR, names: list[str] | None = None) -> list[Path]:
-    """Build the FMUs (all, or those named) into ``dest``, then the closed-loop containers; returns their paths."""
+    """Build the FMUs (all, or those named) into ``dest``; returns their paths."""
     specs = [s for s in FMUS if names is None or s.model_identifier in names]
-    built = []
-    if specs:
-        with tempfile.TemporaryDirectory(prefix="binaries_") as tmp:
-            binaries = compile_binaries(Path(tmp))
-            built = [build_fmu(spec, dest, binaries) for spec in specs]
-    # the containers embed the FMUs above, as built in dest
-    built += [build_closed_loop(dest, kind, fmu_dir=dest) for name, kind in CONTAINERS.items()
-              if names is None or name in names]
-    return built
+    if not specs:
+        return []
+    with tempfile.TemporaryDirectory(prefix="binaries_") as tmp:
+        binaries = compile_binaries(Path(tmp))
+        return [build_fmu(spec, dest, binaries) for spec in specs]
 
 
 def missing_fmus(dest: Path = FMU_DIR) -> list[str]:

@@ -29,10 +29,12 @@ import sys
 import sysconfig
 import tempfile
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..paths import ROOT
+from .closed_loop import CLOSED_LOOPS, closed_loop_resources
 
 # Folders of the packages that are not run-time code.
 _NOT_BUNDLED = {"__pycache__", "derivation"}
@@ -58,6 +60,7 @@ class FmuSpec:
     module: str  # dotted module of the adapter class
     packages: tuple[str, ...]  # dotted project packages vendored into the FMU (with their parents' __init__)
     readme: str  # path relative to ROOT
+    resources: Callable[[], dict[str, str]] | None = None  # files written into resources/: name -> text
 
 
 def _spec(model: str, package: str) -> FmuSpec:
@@ -73,6 +76,10 @@ FMUS: tuple[FmuSpec, ...] = (
     _spec("ReferenceGenerator", "reference_fmu"),
     _spec("Sensors", "sensors_fmu"),
     _spec("DriveObserver", "controller_fmu.observer"),
+    *(FmuSpec(model, "closed_loop_fmu.fmu", ("fmu_common", "plant_fmu", "reference_fmu", "controller_fmu.pid",
+                                             "controller_fmu.backstepping", "controller_fmu.switch", "closed_loop_fmu"),
+              "closed_loop_fmu/README.md", lambda model=model: closed_loop_resources(model))
+      for model in CLOSED_LOOPS),
 )
 
 
@@ -178,6 +185,9 @@ def build_fmu(spec: FmuSpec, dest: Path, binaries: dict[str, Path]) -> Path:
         src = tmp / "src"
         src.mkdir()
         folders = _vendor(spec, src)
+        for name, text in (spec.resources() if spec.resources else {}).items():
+            (src / name).write_text(text)
+            folders.append(src / name)
         cls = spec.model_identifier
         script = src / f"{cls}.py"
         script.write_text(_ENTRY.format(cls=cls, module=f"{_prefix(spec)}{spec.module}"))

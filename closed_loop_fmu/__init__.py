@@ -1,0 +1,1 @@
+"""The closed loop as one FMU (``fmus/ClosedLoop.fmu``, ``fmus/ClosedLoopExternalReference.fmu``)."""
