@@ -631,7 +631,8 @@ class DriveIntegrator:
         """State after ``tau`` seconds in ``mode`` (RK4, steps of at most RK4_DT)."""
         p = self.p
         n = max(1, math.ceil(tau / RK4_DT - 1e-9))
-        return rk4(lambda x: mode_rhs(mode, *x, u_r, M_load, p), y, tau / n, n)  # type: ignore[return-value]
+        return rk4(lambda q1, w1, q2, w2: mode_rhs(mode, q1, w1, q2, w2, u_r, M_load, p), y, tau / n,
+                   n)  # type: ignore[return-value]
 
     def _guards_at(self, y: State4, mode: Mode, u_r: float, M_load: float) -> list[tuple[float, float, float]]:
         return guards(mode, *y, mode_rhs(mode, *y, u_r, M_load, self.p), M_load, self.p)

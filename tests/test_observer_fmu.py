@@ -29,13 +29,14 @@ def test_the_fmu_is_the_law(fmus, twist_tau):
     q1, q2, w1, _, _ = _measured(0)
     inst.init({"q1_m": q1, "q2_m": q2, "omega1_m": w1, "delta": 0.015, "twist_tau": twist_tau})
     p = ob.ObserverParameters(delta=0.015, twist_tau=twist_tau)
-    state = ob.initial_state(p, q1, q2, t_sample=rig.SAMPLE_PERIOD)
+    observer = ob.Observer(p)
+    state = observer.initial_state(q1, q2, t_sample=rig.SAMPLE_PERIOD)
     names = ("q1_m", "q2_m", "omega1_m", "t_sample", "u_a")
     for k in range(400):
         values = _measured(k)
         inst.fmu.setReal([inst.vr[n] for n in names], list(values))
         inst.fmu.doStep(k * H, H)
-        state = ob.step(state, k * H, H, values[4], values[:3], values[3], p)
+        state = observer.step(state, k * H, H, values[4], values[:3], values[3])
         e = ob.estimates(state.x, state.twist_lag)
         want = [e[n] for n in OUTPUTS[:8]] + list(state.innovation[:2])
         assert inst.get(*OUTPUTS) == want, k

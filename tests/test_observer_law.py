@@ -85,7 +85,8 @@ def _open_loop(p: ob.ObserverParameters, sp: sl.SensorParameters, u, n: int, pla
     state = integ.initial_state((0.0,) * 4, u(0.0), m_load(0.0))
     sensors = sl.initial_state(0.0, 0.0, 0.0, 0.0, sp)
     q1m, q2m = sl.decoded_angle(sensors.held.count1, sp.cpr1), sl.decoded_angle(sensors.held.count2, sp.cpr2)
-    obs = ob.initial_state(p, q1m, q2m)
+    observer = ob.Observer(p)
+    obs = observer.initial_state(q1m, q2m)
     obs = obs._replace(x=tuple(a + b for a, b in zip(obs.x, x0_error, strict=True)))
     true, est, boosted = [], [], []
     for k in range(n):
@@ -97,7 +98,7 @@ def _open_loop(p: ob.ObserverParameters, sp: sl.SensorParameters, u, n: int, pla
         boosted.append(obs.boosted)
         y = (sl.decoded_angle(sensors.held.count1, sp.cpr1), sl.decoded_angle(sensors.held.count2, sp.cpr2),
              sensors.held.omega1)
-        obs = ob.step(obs, t, H, u(t), y, sensors.held.t, p)
+        obs = observer.step(obs, t, H, u(t), y, sensors.held.t)
         sensors = sl.step(sensors, t, H, q1, q2, w1, sp)
         state, _ = integ.advance(state, u(t), m_load(t), H)
     return np.array(true), np.array(est), np.array(boosted)
@@ -146,22 +147,23 @@ def test_boost_follows_the_innovation():
     prior = ob.stationary_covariance(p, H, False)
     x = (1.0, 2.0, 0.5, 2.0, 0.0, 0.0)
     quantum = encoder_quantum(4096)
-    _, post, innov, outside = ob.correct(x, prior, (1.0 + 0.4 * quantum, 0.5 - 0.4 * quantum), p)
+    _, post, innov, outside = ob.Observer(p).correct(x, prior, (1.0 + 0.4 * quantum, 0.5 - 0.4 * quantum))
     assert not outside and innov == pytest.approx((0.4 * quantum, -0.4 * quantum))
     post_m, prior_m = _square(post), _square(prior)
     assert np.all(np.linalg.eigvalsh(post_m) > 0) and np.all(np.diag(post_m) <= np.diag(prior_m) + 1e-30)
-    assert ob.correct(x, prior, (1.0 + 1.5 * quantum, 0.5), p)[3]
+    assert ob.Observer(p).correct(x, prior, (1.0 + 1.5 * quantum, 0.5))[3]
 
 
 def test_refusals():
     p = replace(ob.ObserverParameters(), max_lag=2)
-    s = ob.initial_state(p, 0.0, 0.0)
+    observer = ob.Observer(p)
+    s = observer.initial_state(0.0, 0.0)
     for k in range(5):
-        s = ob.step(s, k * H, H, 1.0, (0.0, 0.0, 0.0), 0.0, p)
+        s = observer.step(s, k * H, H, 1.0, (0.0, 0.0, 0.0), 0.0)
     with pytest.raises(ValueError, match="not in the history"):
-        ob.step(s, 5 * H, H, 1.0, (0.0, 0.0, 0.0), 1.5 * H, p)  # new, but older than the history holds
+        observer.step(s, 5 * H, H, 1.0, (0.0, 0.0, 0.0), 1.5 * H)  # new, but older than the history holds
     with pytest.raises(ValueError, match="after the step's start"):
-        ob.step(s, 5 * H, H, 1.0, (0.0, 0.0, 0.0), 7 * H, p)
+        observer.step(s, 5 * H, H, 1.0, (0.0, 0.0, 0.0), 7 * H)
     assert ob.parameter_problems(ob.ObserverParameters()) == []
     assert ob.parameter_problems(replace(ob.ObserverParameters(), cpr1=0, torque_psd=0.0))
 
@@ -177,7 +179,8 @@ def test_the_output_twist_takes_the_corrections_through_a_low_pass():
         integ = DriveIntegrator(DriveParameters())
         state = integ.initial_state((0.0,) * 4, 3.0, 0.0)
         sensors = sl.initial_state(0.0, 0.0, 0.0, 0.0, sp)
-        obs = ob.initial_state(p, 0.0, 0.0)
+        observer = ob.Observer(p)
+        obs = observer.initial_state(0.0, 0.0)
         out, true = [], []
         for k in range(4000):
             t = k * H
@@ -186,7 +189,7 @@ def test_the_output_twist_takes_the_corrections_through_a_low_pass():
             true.append(q1 - q2)
             y = (sl.decoded_angle(sensors.held.count1, sp.cpr1), sl.decoded_angle(sensors.held.count2, sp.cpr2),
                  sensors.held.omega1)
-            obs = ob.step(obs, t, H, 3.0, y, sensors.held.t, p)
+            obs = observer.step(obs, t, H, 3.0, y, sensors.held.t)
             sensors = sl.step(sensors, t, H, q1, q2, w1, sp)
             state, _ = integ.advance(state, 3.0, 0.0, H)
         states[tau] = (obs, np.array(out), np.array(true))

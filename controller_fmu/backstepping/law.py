@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from fmu_common import rig, rules
+from fmu_common.ode import rk4
 
 _INF = math.inf
 
@@ -404,67 +405,25 @@ def corrected_law(
     return ControlOutput(v / a4, z1, z2, z3, dtheta1, dtheta2)
 
 
-def design_model_rhs(x: tuple[float, float, float], theta_hat: tuple[float, float], u: float,
-                     coeffs: KnownCoefficients, gains: BacksteppingGains) -> tuple[float, float, float]:
-    """Right-hand side of the design model (10) with the estimates θ̂ in place of θ.
-
-    Parameters
-    ----------
-    x : tuple of float
-        (x1 [rad/s], x2 [rad], x3 [rad/s]).
-    theta_hat : tuple of float
-        (θ̂1 [rad], θ̂2 [rad/s²]).
-    u : float
-        Command u_a [V] (already limited).
-    coeffs : KnownCoefficients
-    gains : BacksteppingGains
-        Only the smoothing slopes a, b are used.
-
-    Returns
-    -------
-    tuple of float
-        (x1' [rad/s²], x2' [rad/s], x3' [rad/s²]).
-    """
-    x1, x2, x3 = x
-    s = x2 - theta_hat[0] * math.tanh(gains.a * x2)
-    f = theta_hat[1] * math.tanh(gains.b * x1)
-    return coeffs.a1 * s - f, x3, coeffs.a2 * s + f - coeffs.a3 * (x1 + x3) + coeffs.a4 * u
-
-
 def predict_state(x: tuple[float, float, float], theta_hat: tuple[float, float], commands: tuple[float, ...],
                   h: float, coeffs: KnownCoefficients, gains: BacksteppingGains) -> tuple[float, float, float]:
-    """State of the design model (10) after ``len(commands)`` steps of ``h`` [s], θ̂ held.
+    """State of the design model (10) with the estimates θ̂ after ``len(commands)`` steps of ``h`` [s].
 
-    One classical RK4 step of :func:`design_model_rhs` per command [V], each held over its
-    step, oldest first (written out: it runs at every doStep). Returns (x1 [rad/s], x2 [rad],
-    x3 [rad/s]).
+    One classical RK4 step per command [V], each held over its step, oldest first. Returns
+    (x1 [rad/s], x2 [rad], x3 [rad/s]).
     """
     a1, a2, a3, a4 = coeffs.a1, coeffs.a2, coeffs.a3, coeffs.a4
     a, b = gains.a, gains.b
     t1, t2 = theta_hat
     th = math.tanh
-    x1, x2, x3 = x
-    half = 0.5 * h
     for u in commands:
-        s = x2 - t1 * th(a * x2)
-        f = t2 * th(b * x1)
-        k11, k12, k13 = a1 * s - f, x3, a2 * s + f + a4 * u - a3 * (x1 + x3)
-        y1, y2, y3 = x1 + half * k11, x2 + half * k12, x3 + half * k13
-        s = y2 - t1 * th(a * y2)
-        f = t2 * th(b * y1)
-        k21, k22, k23 = a1 * s - f, y3, a2 * s + f + a4 * u - a3 * (y1 + y3)
-        y1, y2, y3 = x1 + half * k21, x2 + half * k22, x3 + half * k23
-        s = y2 - t1 * th(a * y2)
-        f = t2 * th(b * y1)
-        k31, k32, k33 = a1 * s - f, y3, a2 * s + f + a4 * u - a3 * (y1 + y3)
-        y1, y2, y3 = x1 + h * k31, x2 + h * k32, x3 + h * k33
-        s = y2 - t1 * th(a * y2)
-        f = t2 * th(b * y1)
-        k41, k42, k43 = a1 * s - f, y3, a2 * s + f + a4 * u - a3 * (y1 + y3)
-        x1 += h / 6.0 * (k11 + 2.0 * k21 + 2.0 * k31 + k41)
-        x2 += h / 6.0 * (k12 + 2.0 * k22 + 2.0 * k32 + k42)
-        x3 += h / 6.0 * (k13 + 2.0 * k23 + 2.0 * k33 + k43)
-    return x1, x2, x3
+        def rhs(x1: float, x2: float, x3: float, u: float = u) -> tuple[float, float, float]:
+            s = x2 - t1 * th(a * x2)
+            f = t2 * th(b * x1)
+            return a1 * s - f, x3, a2 * s + f + a4 * u - a3 * (x1 + x3)
+
+        x = rk4(rhs, x, h)  # type: ignore[assignment]
+    return x
 
 
 def paper_law(

@@ -69,7 +69,7 @@ class DriveObserver(DriveSlave):
             ("u_a", "V", "Command applied to the amplifier over the step"),
         ):
             self.add(name, 0.0, causality="input", unit=unit, description=f"{text} [{unit}]")
-        self.state = obs.initial_state(defaults, 0.0, 0.0)
+        self.state = obs.Observer(defaults).initial_state(0.0, 0.0)
         for name, unit, text in _OUTPUTS:
             self.add(name, causality="output", unit=unit, description=f"{text} [{unit}]", depends_on=(),
                      getter=lambda n=name: self._estimates()[n])
@@ -86,14 +86,20 @@ class DriveObserver(DriveSlave):
         """The parameters as currently set."""
         return self.parameters_as(obs.ObserverParameters)
 
+    def observer(self) -> obs.Observer:
+        """The observer of the parameters as currently set (kept while they are)."""
+        found = self.__dict__.get("_cache_observer")  # every step: no closure on the way
+        if found is None:
+            found = self.__dict__["_cache_observer"] = obs.Observer(self.params())
+        return found
+
     def _estimates(self) -> dict[str, float]:
         return self.now("estimates", lambda: obs.estimates(self.state.x, self.state.twist_lag))
 
     def initialize(self) -> None:
-        p = self.params()
-        w1 = self.omega1_m if p.tacho else 0.0
-        self.state = obs.initial_state(p, self.q1_m, self.q2_m, w1, w1, rig.SAMPLE_PERIOD)
+        w1 = self.omega1_m if self.tacho else 0.0
+        self.state = self.observer().initial_state(self.q1_m, self.q2_m, w1, w1, rig.SAMPLE_PERIOD)
 
     def step(self, t: float, h: float) -> None:
         y = (self.q1_m, self.q2_m, self.omega1_m)
-        self.state = obs.step(self.state, t, h, self.u_a, y, self.t_sample, self.params())
+        self.state = self.observer().step(self.state, t, h, self.u_a, y, self.t_sample)

@@ -36,7 +36,8 @@ Per communication step [t_k, t_k + h] with u_a held:
   than those made with the boost, through a first-order low-pass (:func:`next_twist_lag`).
 
 Matrices are lists of rows in the design (:mod:`fmu_common.linalg`, once per parameter set);
-the covariance of the state is a flat tuple of 36 floats (row-major), as is Φ.
+the covariance of the state is a flat tuple of 36 floats (row-major), as is Φ. :class:`Observer`
+holds what one parameter set derives (the FMU adapter keeps one per parameter set).
 """
 
 from __future__ import annotations
@@ -44,7 +45,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import NamedTuple
 
 from fmu_common import linalg, rig, rules
@@ -106,24 +106,6 @@ LIMITS: dict[str, rules.Range | frozenset[int]] = {
 def parameter_problems(p: ObserverParameters) -> list[str]:
     """One message per invalid parameter of ``p``."""
     return rules.problems(p, LIMITS)
-
-
-# ---------------------------------------------------------------------------------------- model
-def rhs(y: Sequence[float], u_r: float, d1: float, d2: float,
-        p: ObserverParameters) -> tuple[float, float, float, float]:
-    """Derivatives of y = (q1, ω1, q2, ω2) with motor voltage ``u_r`` [V] and the unknown torques d1, d2 [N·m]."""
-    q1, w1, q2, w2 = y
-    ts = p.C * dead_zone(q1 - q2, p.delta)
-    tm = p.km * (u_r - p.ke * w1) / p.R
-    return (w1, (tm - ts - d1) / p.J1, w2, (ts - p.alpha * math.tanh(p.b * w2) - d2) / p.J2)
-
-
-def predict(x: Sequence[float], u_a: float, h: float, p: ObserverParameters) -> tuple[float, ...]:
-    """The estimate after ``h`` seconds with ``u_a`` held (RK4; d1, d2 constant)."""
-    u_r = amplifier_output(u_a, p.ka, p.u_max)
-    n = max(1, math.ceil(h / MAX_SUBSTEP - 1e-9))
-    d1, d2 = x[D1], x[D2]
-    return (*rk4(lambda y: rhs(y, u_r, d1, d2, p), x[:D1], h / n, n), d1, d2)
 
 
 # ---------------------------------------------------------------------------------------- filter design
@@ -213,25 +195,18 @@ def _flat(m: Matrix) -> tuple[float, ...]:
     return tuple(x for row in m for x in row)
 
 
-@lru_cache(maxsize=32)
 def transition(p: ObserverParameters, t: float) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
-    """Φ, the base Q and the boost Q over ``t`` seconds, flat (a pure function of immutable arguments: cached)."""
+    """Φ, the base Q and the boost Q over ``t`` seconds, flat."""
     a, g = linear_model(p)
     phi, q_base = discretize(a, g, (p.torque_psd, p.torque_psd, p.drift_psd, p.twist_drift_psd), t)
     _, q_boost = discretize(a, g, (p.boost_torque_psd, p.boost_torque_psd, p.boost_drift_psd, p.boost_drift_psd), t)
     return _flat(phi), _flat(q_base), _flat(q_boost)
 
 
-@lru_cache(maxsize=32)
-def boosted_q(q_base: tuple[float, ...], q_boost: tuple[float, ...]) -> tuple[float, ...]:
-    """The process noise while boosted, Q_base + Q_boost (flat)."""
-    return tuple(a + b for a, b in zip(q_base, q_boost, strict=True))
-
-
 def stationary_covariance(p: ObserverParameters, t: float, boosted: bool) -> tuple[float, ...]:
     """The prior covariance the filter settles at with samples every ``t`` seconds, base or boosted noise (flat)."""
     phi, q_base, q_boost = transition(p, t)
-    q = boosted_q(q_base, q_boost) if boosted else q_base
+    q = tuple(a + b for a, b in zip(q_base, q_boost, strict=True)) if boosted else q_base
     rows = [list(v[6 * i:6 * i + 6]) for v in (phi, q) for i in range(N_STATES)]
     return _flat(dare_filter(rows[:6], measurement_matrix(p), rows[6:], measurement_variance(p)))
 
@@ -258,111 +233,171 @@ class ObserverState(NamedTuple):
     twist_lag: float = 0.0  # rad, the filter's twist less the output twist: corrections not yet passed (twist_tau)
 
 
-def initial_state(p: ObserverParameters, q1_m: float, q2_m: float, omega1: float = 0.0,
-                  omega2: float = 0.0, t_sample: float = 1e-3) -> ObserverState:
-    """The start: the measured angles, the given speeds, no unknown torque, the boosted filter's covariance.
-
-    ``t_sample`` is the sampling period the initial covariance is designed for.
-    """
-    x = (q1_m, omega1, q2_m, omega2, 0.0, 0.0)
-    cov = stationary_covariance(p, t_sample, boosted=True)
-    return ObserverState(x, (), -math.inf, cov, False, (0.0,) * (3 if p.tacho else 2))
-
-
 def predict_covariance(cov: Sequence[float], phi: Sequence[float], q: Sequence[float]) -> tuple[float, ...]:
     """Φ·P·Φᵀ + Q (flat 6×6; P and Q symmetric).
 
-    With the structure of Φ: d1 and d2 are constant, so rows 4 and 5 of Φ are e4 and e5.
+    With the structure of Φ: d1 and d2 are constant, so rows 4 and 5 of Φ are e4 and e5; and P
+    is symmetric, so its columns are its rows.
     """
     rows = [cov[6 * k:6 * k + 6] for k in range(N_STATES)]
-    cols = list(zip(*rows, strict=True))
-    # T = Φ·P: rows 0-3 computed, rows 4 and 5 are P's
-    t = [[f0 * c0 + f1 * c1 + f2 * c2 + f3 * c3 + f4 * c4 + f5 * c5 for c0, c1, c2, c3, c4, c5 in cols]
-         for f0, f1, f2, f3, f4, f5 in (phi[6 * i:6 * i + 6] for i in range(4))]
-    t += [list(rows[4]), list(rows[5])]
-    out = [0.0] * 36
-    for i in range(N_STATES):
-        ti = t[i]
-        for j in range(i, N_STATES):
-            if j < 4:  # (T·Φᵀ)[i][j] = T[i]·Φ[j]
-                f = phi[6 * j:6 * j + 6]
-                v = ti[0] * f[0] + ti[1] * f[1] + ti[2] * f[2] + ti[3] * f[3] + ti[4] * f[4] + ti[5] * f[5]
-            else:
-                v = ti[j]
-            out[6 * i + j] = out[6 * j + i] = v + q[6 * i + j]
+    fs = [phi[6 * i:6 * i + 6] for i in range(4)]
+    # T = Φ·P: rows 0-3 computed (T[i][j] = Φ_i·P_j), rows 4 and 5 are P's
+    t = [[f0 * c0 + f1 * c1 + f2 * c2 + f3 * c3 + f4 * c4 + f5 * c5 for c0, c1, c2, c3, c4, c5 in rows]
+         for f0, f1, f2, f3, f4, f5 in fs]
+    out = list(q)
+    for i in range(4):
+        t0, t1, t2, t3, t4, t5 = ti = t[i]
+        for j in range(i, 4):  # (T·Φᵀ)[i][j] = T_i·Φ_j
+            f0, f1, f2, f3, f4, f5 = fs[j]
+            out[6 * i + j] = out[6 * j + i] = (t0 * f0 + t1 * f1 + t2 * f2 + t3 * f3 + t4 * f4 + t5 * f5) + q[6 * i + j]
+        for j in (4, 5):
+            out[6 * i + j] = out[6 * j + i] = ti[j] + q[6 * i + j]
+    for i, j in ((4, 4), (4, 5), (5, 5)):
+        out[6 * i + j] = out[6 * j + i] = rows[i][j] + q[6 * i + j]
     return tuple(out)
 
 
-def _inverse(s: list[list[float]]) -> list[list[float]]:
-    """The inverse of a 2×2 or 3×3 innovation covariance (its adjugate over its determinant)."""
-    if len(s) == 2:
-        (a, b), (c, d) = s
-        det = a * d - b * c
-        return [[d / det, -b / det], [-c / det, a / det]]
-    return linalg.inverse(s)
+_UPPER = tuple((i, j) for i in range(N_STATES) for j in range(i, N_STATES))
 
 
-def correct(x: Sequence[float], prior: Sequence[float], y: Sequence[float],
-            p: ObserverParameters) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], bool]:
-    """Kalman correction of ``x`` (prior covariance ``prior``, flat) with ``y`` = (q1_m, q2_m[, ω1_m]).
+def _finite(values: Sequence[float]) -> bool:
+    # one pass in C: the sum is not finite when a value is not (or when they are absurd, near 1e308)
+    total = sum(values)
+    return total - total == 0.0
 
-    Returns the corrected estimate, its covariance (flat), the innovation and whether it left the window.
+
+class Observer:
+    """The observer for one parameter set: its model, its filter, and its step.
+
+    Holds only data derived from the parameters (the measurement's make-up, the transitions per
+    sample interval), never a trajectory: one observer serves any number of states.
     """
-    idx = measured(p)
-    r = measurement_variance(p)
-    innov = tuple(y[a] - x[i] for a, i in enumerate(idx))
-    ph = [[prior[6 * i + a] for a in idx] for i in range(N_STATES)]  # P⁻Hᵀ
-    s_inv = _inverse([[ph[i][b] + (r[a] if a == b else 0.0) for b in range(len(idx))] for a, i in enumerate(idx)])
-    k = [[sum(row[c] * s_inv[c][b] for c in range(len(idx))) for b in range(len(idx))] for row in ph]
-    corrected = tuple(xi + sum(kb * nb for kb, nb in zip(ki, innov, strict=True)) for xi, ki in zip(x, k, strict=True))
-    post = [0.0] * 36
-    for i in range(N_STATES):
-        ki = k[i]
-        for j in range(i, N_STATES):
-            v = prior[6 * i + j] - sum(kb * pb for kb, pb in zip(ki, ph[j], strict=True))
-            post[6 * i + j] = post[6 * j + i] = v
-    d1, d2 = quanta(p)
-    outside = abs(innov[0]) > p.window * d1 or abs(innov[1]) > p.window * d2
-    return corrected, tuple(post), innov, outside
 
+    def __init__(self, p: ObserverParameters) -> None:
+        self.p = p
+        self.measured = measured(p)
+        self.r = measurement_variance(p)
+        d1, d2 = quanta(p)
+        self.windows = (p.window * d1, p.window * d2)
+        self._model = (p.C, p.delta, p.km, p.ke, p.R, p.J1, p.J2, p.alpha, p.b, p.ka, p.u_max)
+        self._transitions: dict[float, tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]] = {}
 
-def step(state: ObserverState, t: float, h: float, u_a: float, y: Sequence[float], t_sample: float,
-         p: ObserverParameters) -> ObserverState:
-    """The state after ``doStep(t, h)``: ``y`` = (q1_m, q2_m[, ω1_m]) sampled at ``t_sample``, ``u_a`` held.
+    # -- the model
+    def predict(self, x: Sequence[float], u_a: float, h: float) -> tuple[float, ...]:
+        """The estimate after ``h`` seconds with ``u_a`` held (RK4, substeps <= MAX_SUBSTEP; d1, d2 held)."""
+        C, delta, km, ke, R, J1, J2, alpha, b, ka, u_max = self._model
+        u_r = amplifier_output(u_a, ka, u_max)
+        n = max(1, math.ceil(h / MAX_SUBSTEP - 1e-9))
+        d1, d2 = x[D1], x[D2]
+        tanh = math.tanh
 
-    A sample is new when it was taken after the last one used; it must be one of the
-    history's instants (within a millionth of a step). Raises ValueError otherwise, or when the
-    estimate becomes non-finite.
-    """
-    tol = 1e-6 * h + 1e-9 * max(1.0, abs(t))
-    history = (*state.history, Entry(t, tuple(state.x), u_a, h))[-(p.max_lag + 1):]
-    if not t_sample > state.t_last + tol:
-        x = predict(state.x, u_a, h, p)
-        if not all(map(math.isfinite, x)):
+        def rhs(q1: float, w1: float, q2: float, w2: float) -> tuple[float, float, float, float]:
+            # J1·ω1' = km·(u_r − ke·ω1)/R − Ts(x2) − d1,  J2·ω2' = Ts(x2) − α·tanh(b·ω2) − d2
+            ts = C * dead_zone(q1 - q2, delta)
+            tm = km * (u_r - ke * w1) / R
+            return w1, (tm - ts - d1) / J1, w2, (ts - alpha * tanh(b * w2) - d2) / J2
+
+        return (*rk4(rhs, x[:D1], h / n, n), d1, d2)
+
+    # -- the filter
+    def transition(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+        """Φ, the base Q and the boosted Q (base + boost) over ``t`` seconds (rounded to 1e-12 s), flat."""
+        key = round(t, 12)
+        found = self._transitions.get(key)
+        if found is None:
+            if len(self._transitions) > 32:
+                self._transitions.clear()
+            phi, q_base, q_boost = transition(self.p, key)
+            found = self._transitions[key] = (phi, q_base, tuple(a + b for a, b in zip(q_base, q_boost, strict=True)))
+        return found
+
+    def correct(self, x: Sequence[float], prior: Sequence[float],
+                y: Sequence[float]) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], bool]:
+        """Kalman correction of ``x`` (prior covariance ``prior``, flat) with ``y`` = (q1_m, q2_m[, ω1_m]).
+
+        Returns the corrected estimate, its covariance (flat), the innovation and whether it left the window.
+        """
+        idx, r = self.measured, self.r
+        innov = tuple([y[a] - x[i] for a, i in enumerate(idx)])
+        cols = [prior[6 * i:6 * i + 6] for i in idx]  # the columns of P⁻Hᵀ (P symmetric: its rows)
+        if len(idx) == 2:
+            c0, c1 = cols
+            i0, i1 = idx
+            s00, s01, s11 = c0[i0] + r[0], c1[i0], c1[i1] + r[1]
+            det = s00 * s11 - s01 * s01
+            a, b, d = s11 / det, -s01 / det, s00 / det  # S⁻¹ = [[a, b], [b, d]]
+            k = [(u * a + v * b, u * b + v * d) for u, v in zip(c0, c1, strict=True)]
+            n0, n1 = innov
+            corrected = tuple([xi + (k0 * n0 + k1 * n1) for xi, (k0, k1) in zip(x, k, strict=True)])
+            post = list(prior)
+            for i, j in _UPPER:
+                k0, k1 = k[i]
+                post[6 * i + j] = post[6 * j + i] = prior[6 * i + j] - (k0 * c0[j] + k1 * c1[j])
+        else:
+            m = len(idx)
+            s_inv = linalg.inverse([[cols[b][i] + (r[a] if a == b else 0.0) for b in range(m)]
+                                    for a, i in enumerate(idx)])
+            k = [tuple(sum(cols[c][i] * s_inv[c][b] for c in range(m)) for b in range(m)) for i in range(N_STATES)]
+            corrected = tuple([xi + sum(kb * nb for kb, nb in zip(ki, innov, strict=True))
+                               for xi, ki in zip(x, k, strict=True)])
+            post = list(prior)
+            for i, j in _UPPER:
+                post[6 * i + j] = post[6 * j + i] = prior[6 * i + j] - sum(k[i][b] * cols[b][j] for b in range(m))
+        outside = abs(innov[0]) > self.windows[0] or abs(innov[1]) > self.windows[1]
+        return corrected, tuple(post), innov, outside
+
+    # -- the block
+    def initial_state(self, q1_m: float, q2_m: float, omega1: float = 0.0, omega2: float = 0.0,
+                      t_sample: float = 1e-3) -> ObserverState:
+        """The start: the measured angles, the given speeds, no unknown torque, the boosted filter's covariance.
+
+        ``t_sample`` is the sampling period the initial covariance is designed for.
+        """
+        x = (q1_m, omega1, q2_m, omega2, 0.0, 0.0)
+        cov = stationary_covariance(self.p, t_sample, boosted=True)
+        return ObserverState(x, (), -math.inf, cov, False, (0.0,) * len(self.measured))
+
+    def step(self, state: ObserverState, t: float, h: float, u_a: float, y: Sequence[float],
+             t_sample: float) -> ObserverState:
+        """The state after ``doStep(t, h)``: ``y`` = (q1_m, q2_m[, ω1_m]) sampled at ``t_sample``, ``u_a`` held.
+
+        A sample is new when it was taken after the last one used; it must be one of the
+        history's instants (within a millionth of a step). Raises ValueError otherwise, or when the
+        estimate becomes non-finite.
+        """
+        p = self.p
+        tol = 1e-6 * h + 1e-9 * max(1.0, abs(t))
+        history = (*state.history, Entry(t, tuple(state.x), u_a, h))[-(p.max_lag + 1):]
+        if not t_sample > state.t_last + tol:
+            x = self.predict(state.x, u_a, h)
+            if not _finite(x):
+                raise ValueError(f"the estimate became non-finite ({x}): the inputs or parameters overflow")
+            return state._replace(x=x, history=history,
+                                  twist_lag=next_twist_lag(state.twist_lag, 0.0, h, p.twist_tau))
+        if t_sample > t + tol:
+            raise ValueError(f"the sample is stamped t_sample = {t_sample!r} s, after the step's start t = {t!r} s")
+        # the instant the sample was taken: most often one of the last (the newest first)
+        j = next((i for i in range(len(history) - 1, -1, -1) if abs(history[i].t - t_sample) <= tol), None)
+        if j is None:
+            raise ValueError(f"the sample taken at t_sample = {t_sample!r} s is not in the history (the last "
+                             f"{len(history)} communication points from {history[0].t!r} s; max_lag = {p.max_lag})")
+        prior = state.cov
+        if state.t_last > -math.inf:  # the covariance after the last correction, predicted to this sample
+            phi, q_base, q_boosted = self.transition(t_sample - state.t_last)
+            prior = predict_covariance(prior, phi, q_boosted if state.boosted else q_base)
+        x, post, innov, outside = self.correct(history[j].x, prior, y)
+        uncorrected = self.predict(state.x, u_a, h) if p.twist_tau > 0.0 and not (outside or state.boosted) else x
+        entries = list(history)
+        for i in range(j, len(entries)):  # the steps since the sample, again, with their commands
+            e = entries[i]
+            entries[i] = Entry(e.t, x, e.u_a, e.h)
+            x = self.predict(x, e.u_a, e.h)
+        if not (_finite(x) and _finite(post)):
             raise ValueError(f"the estimate became non-finite ({x}): the inputs or parameters overflow")
-        return state._replace(x=x, history=history, twist_lag=next_twist_lag(state.twist_lag, 0.0, h, p.twist_tau))
-    if t_sample > t + tol:
-        raise ValueError(f"the sample is stamped t_sample = {t_sample!r} s, after the step's start t = {t!r} s")
-    j = next((i for i, e in enumerate(history) if abs(e.t - t_sample) <= tol), None)
-    if j is None:
-        raise ValueError(f"the sample taken at t_sample = {t_sample!r} s is not in the history (the last "
-                         f"{len(history)} communication points from {history[0].t!r} s; max_lag = {p.max_lag})")
-    prior = state.cov
-    if math.isfinite(state.t_last):  # the covariance after the last correction, predicted to this sample
-        phi, q_base, q_boost = transition(p, round(t_sample - state.t_last, 12))
-        prior = predict_covariance(prior, phi, boosted_q(q_base, q_boost) if state.boosted else q_base)
-    x, post, innov, outside = correct(history[j].x, prior, y, p)
-    uncorrected = predict(state.x, u_a, h, p) if p.twist_tau > 0.0 and not (outside or state.boosted) else x
-    entries = list(history)
-    for i in range(j, len(entries)):  # the steps since the sample, again, with their commands
-        entries[i] = entries[i]._replace(x=x)
-        x = predict(x, entries[i].u_a, entries[i].h, p)
-    if not (all(map(math.isfinite, x)) and all(map(math.isfinite, post))):
-        raise ValueError(f"the estimate became non-finite ({x}): the inputs or parameters overflow")
-    # what this correction does to the twist at t + h; boosted (the model is wrong for a moment) it passes at once
-    jump = 0.0 if (outside or state.boosted) else (x[Q1] - x[Q2]) - (uncorrected[Q1] - uncorrected[Q2])
-    return ObserverState(x, tuple(entries), t_sample, post, outside, innov,
-                         next_twist_lag(state.twist_lag, jump, h, p.twist_tau))
+        # what this correction does to the twist at t + h; boosted (the model is wrong for a moment) it passes at once
+        jump = 0.0 if (outside or state.boosted) else (x[Q1] - x[Q2]) - (uncorrected[Q1] - uncorrected[Q2])
+        return ObserverState(x, tuple(entries), t_sample, post, outside, innov,
+                             next_twist_lag(state.twist_lag, jump, h, p.twist_tau))
 
 
 def next_twist_lag(lag: float, jump: float, h: float, tau: float) -> float:
