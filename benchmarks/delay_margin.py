@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 
 from scenarios.catalog import SCENARIOS  # noqa: E402
 from scenarios.master import Master  # noqa: E402
-from scenarios.report.metrics import phase_metrics  # noqa: E402
+from scenarios.report.metrics import metrics_of  # noqa: E402
 
 STEPS = (5e-4, 1e-3, 2e-3)
 ORDERINGS = ("gauss-seidel", "jacobi")
@@ -42,7 +42,7 @@ def case(args: tuple[str, float, str, int, bool, float]) -> tuple[tuple, float, 
                     delays={"plant.u_a": n})
     result = master.run(scenario.stop_time, h, record=RECORD)
     master.close()
-    m = phase_metrics(result.time, result.data, scenario.phases[1])
+    m = metrics_of(result.time, result.data, scenario.phases)[1]
     figure = m.settling_time if name == "paper" else m.rms_settled
     return (name, h, ordering, n, declared), figure, m.saturated, result.stopped
 

@@ -4,8 +4,8 @@ Run: ``python benchmarks/observer_tunings.py [--stop-time 40] [--engine master|l
 FMUs: ``python -m scenarios build``). Prints figures, asserts nothing.
 
 For each tuning of the observer (its parameters, as ``--set`` would give them), the rig's
-bar figures at 4096 lines (:func:`scenarios.report.rig.run_bars`): the peak-to-peak of ω2 at
-constant speed under the PID and under the backstepping (``paper``, the last 10 s of each
+bar figures at 4096 lines (``check rig`` on the bars' variants, :data:`scenarios.catalog.RIG_BARS`):
+the peak-to-peak of ω2 at constant speed under the PID and under the backstepping (``paper``, the last 10 s of each
 phase), the backstepping's RMS error on ``tracking`` from 1 s after the hand-over (the
 exact-state run gives the reference), and the same with the observer's nominal backlash and
 friction half the plant's (a model error the unknown torques must absorb).
@@ -20,7 +20,18 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from scenarios.report.rig import by_phase, run_bars  # noqa: E402
+import tempfile  # noqa: E402
+
+from scenarios.catalog import BAR_VARIANTS, SCENARIOS  # noqa: E402
+from scenarios.run import RunSettings, metrics_by_variant, run_scenario  # noqa: E402
+
+
+def bar_metrics(stop_time: float, engine: str, overrides: dict) -> dict:
+    """The metrics ``[variant][phase]`` of the rig's bars' variants."""
+    settings = RunSettings(stop_time=stop_time, engine=engine, variants=BAR_VARIANTS, overrides=overrides)
+    with tempfile.TemporaryDirectory() as tmp:
+        report = run_scenario(SCENARIOS["rig"], Path(tmp), settings, plot=False)
+    return metrics_by_variant(report.metrics)
 
 #: name -> observer parameters. "fixed" tunings have no boost: a plain Kalman filter that settles at one gain.
 TUNINGS = {
@@ -44,11 +55,8 @@ def main() -> None:
     print(f"  {'':42s} {'[rad/s]':>9s} {'[rad/s]':>9s} {'[rad/s]':>8s} {'[rad/s]':>8s} {'error':>10s}")
     for name, tuning in TUNINGS.items():
         over = {f"observer.{k}": v for k, v in tuning.items()}
-        _, metrics, _ = run_bars(args.stop_time, args.engine, overrides=over)
-        m = by_phase(metrics)
-        _, wrong, _ = run_bars(args.stop_time, args.engine,
-                               overrides={**over, **{f"observer.{k}": v for k, v in MISMATCH.items()}})
-        w = by_phase(wrong)
+        m = bar_metrics(args.stop_time, args.engine, over)
+        w = bar_metrics(args.stop_time, args.engine, {**over, **{f"observer.{k}": v for k, v in MISMATCH.items()}})
         paper, tracking, exact = m["paper-4096"], m["tracking-4096"], m["tracking-exact"]
         print(f"  {name:42s} {paper['PID'].peak_to_peak:9.2e} {paper['ABC'].peak_to_peak:9.2e} "
               f"{tracking['ABC'].rms_settled:8.4f} {exact['ABC'].rms_settled:8.4f} "

@@ -103,8 +103,10 @@ class Scenario:
     record: tuple[str, ...] = RECORD
     #: Variants wired otherwise than the scenario: label -> a key of :data:`WIRINGS`.
     variant_wiring: dict[str, str] = field(default_factory=dict)
-    #: What the run reports besides the metrics: "" nothing, "rig" the rig's bars and figure.
+    #: What the run reports besides the metrics: "" nothing, "rig" the rig's figure and encoder floor.
     report: str = ""
+    #: What its runs must show (:mod:`scenarios.criteria`), e.g. ``"ABC.rms_settled < 0.05"``.
+    criteria: tuple[str, ...] = ()
 
     def variant(self, label: str) -> Scenario:
         """The scenario of one variant alone, with that variant's wiring."""
@@ -138,7 +140,10 @@ class Scenario:
         return {**truth, **params}
 
     def shortened(self, stop_time: float) -> Scenario:
-        """The scenario over ``stop_time`` seconds, with its phases and switch instant scaled to fit."""
+        """The scenario over ``stop_time`` seconds, with its phases and switch instant scaled to fit.
+
+        The description gets a note of it: its own times are those of the full run.
+        """
         if stop_time == self.stop_time:
             return self
         k = stop_time / self.stop_time
@@ -146,7 +151,14 @@ class Scenario:
         if "switch.t_switch" in params:
             params["switch.t_switch"] = params["switch.t_switch"] * k
         phases = tuple(Phase(p.label, p.start * k, p.end * k) for p in self.phases)
-        return replace(self, stop_time=stop_time, parameters=params, phases=phases)
+        note = f" [Run over {stop_time:g} s instead of {self.stop_time:g} s: every time above scaled by {k:g}.]"
+        return replace(self, stop_time=stop_time, parameters=params, phases=phases,
+                       description=self.description + note)
+
+    @property
+    def labels(self) -> list[str]:
+        """The variants' labels ("" for the one unnamed variant)."""
+        return [label for label, _ in self.variants]
 
 
 #: The plant's parameters that define the unknowns θ1 = δ and θ2 = α/J2 of the controller.
@@ -162,8 +174,11 @@ def true_theta(params: dict[str, Any]) -> tuple[float, float]:
     return p["plant.delta"], p["plant.alpha"] / p["plant.J2"]
 
 
-def _switched(t_switch: float, stop: float) -> tuple[Phase, ...]:
-    return (Phase("PID", 0.0, t_switch), Phase("ABC", t_switch, stop))
+#: The paper's experiment: PID for T_SWITCH s, then the backstepping up to T_STOP [s].
+T_SWITCH, T_STOP = 50.0, 100.0
+SWITCHED: dict[str, Any] = {"switch.t_switch": T_SWITCH}
+#: The phases of the metrics: one per controller.
+SWITCHED_PHASES = (Phase("PID", 0.0, T_SWITCH), Phase("ABC", T_SWITCH, T_STOP))
 
 
 #: The references of the paper's experiment and of the tracking scenario.
@@ -191,6 +206,24 @@ def _rig_variants() -> tuple[tuple[str, dict[str, Any]], ...]:
     return tuple(variants)
 
 
+#: The backstepping holds y_d within ±1 % (the metrics' BAND) from the switch on, unsaturated.
+HOLDS_THE_BAND = ("ABC.settling_time <= 0", "ABC.saturated <= 0")
+#: Share of saturated samples a criterion allows [%].
+SATURATED_PERCENT = 1.0
+#: Encoder lines of the rig's bars.
+BAR_CPR = 4096
+#: The rig's bars (issue 13), at BAR_CPR lines: (1) after the switch, ω2's p-p at constant speed is
+#: no larger under the backstepping than under the PID; (2) its RMS error on tracking is at most
+#: twice that on the exact state; (3) fewer than 1 % of its samples are saturated.
+RIG_BARS = (
+    f"paper-{BAR_CPR}:ABC.peak_to_peak <= paper-{BAR_CPR}:PID.peak_to_peak",
+    f"tracking-{BAR_CPR}:ABC.rms_settled <= 2*tracking-exact:ABC.rms_settled",
+    f"paper-{BAR_CPR}:ABC.saturated < {SATURATED_PERCENT:g}",
+    f"tracking-{BAR_CPR}:ABC.saturated < {SATURATED_PERCENT:g}",
+)
+#: The variants the rig's bars read.
+BAR_VARIANTS = (f"paper-{BAR_CPR}", f"tracking-{BAR_CPR}", "tracking-exact")
+
 SCENARIOS: dict[str, Scenario] = {
     s.name: s
     for s in (
@@ -198,56 +231,62 @@ SCENARIOS: dict[str, Scenario] = {
             "paper",
             "The paper's experiment (Fig. 3): y_d = 10 rad/s, PID for 50 s, then the corrected adaptive "
             "backstepping for 50 s.",
-            100.0,
-            {**PAPER_REFERENCE, "switch.t_switch": 50.0},
-            _switched(50.0, 100.0),
+            T_STOP,
+            {**PAPER_REFERENCE, **SWITCHED},
+            SWITCHED_PHASES,
+            criteria=HOLDS_THE_BAND,
         ),
         Scenario(
             "paper-as-printed",
             "As 'paper', with the control law (38) and adaptation law (41) exactly as printed.",
-            100.0,
-            {"ref.y0": 10.0, "switch.t_switch": 50.0, "abc.variant": 1},
-            _switched(50.0, 100.0),
+            T_STOP,
+            {**PAPER_REFERENCE, **SWITCHED, "abc.variant": 1},
+            SWITCHED_PHASES,
+            criteria=("diverges",),
         ),
         Scenario(
             "tracking",
             "A sine reference y_d = 10*sin(2*pi*t/10) rad/s that reverses through zero speed, crossing the "
             "backlash gap and the stiction: PID for 50 s, then adaptive backstepping.",
-            100.0,
-            {**TRACKING_REFERENCE, "switch.t_switch": 50.0},
-            _switched(50.0, 100.0),
+            T_STOP,
+            {**TRACKING_REFERENCE, **SWITCHED},
+            SWITCHED_PHASES,
+            criteria=("ABC.rms_settled < 0.05", f"ABC.saturated < {SATURATED_PERCENT:g}"),
         ),
         Scenario(
             "disturbance",
             "y_d = 10 rad/s with a load torque step of 0.03 N·m on 20-45 s (PID) and on 70-95 s (backstepping).",
-            100.0,
-            {"ref.y0": 10.0, "ref.M_step": 0.03, "ref.t_load": 20.0, "ref.load_period": 50.0,
-             "switch.t_switch": 50.0},
-            _switched(50.0, 100.0),
+            T_STOP,
+            {**PAPER_REFERENCE, "ref.M_step": 0.03, "ref.t_load": 20.0, "ref.load_period": 50.0,
+             **SWITCHED},
+            SWITCHED_PHASES,
+            criteria=("ABC.recovery < 0.2", "ABC.saturated <= 0"),
         ),
         Scenario(
             "backlash-width",
             "The paper's experiment for several backlash half-widths delta (0 to 0.03 rad); the controller's "
             "estimate is bounded by theta1_max = 0.03 rad (a*theta1_max < 1).",
-            100.0,
-            {"ref.y0": 10.0, "switch.t_switch": 50.0},
-            _switched(50.0, 100.0),
+            T_STOP,
+            {**PAPER_REFERENCE, **SWITCHED},
+            SWITCHED_PHASES,
             variants=tuple((f"delta={d:g}", {"plant.delta": d}) for d in (0.0, 0.01, 0.02, 0.03)),
+            criteria=HOLDS_THE_BAND,
         ),
         Scenario(
             "rig",
             "'paper' and 'tracking' on a rig's sensors: encoders of 4096 and 1024 lines on q1 and q2, no "
             "tachometer, sampled at 1 kHz with one step of delay; both controllers read the DriveObserver's "
             "estimates. The -exact variants are the same runs on the plant's true state.",
-            100.0,
-            {"switch.t_switch": 50.0},
-            _switched(50.0, 100.0),
+            T_STOP,
+            {**SWITCHED},
+            SWITCHED_PHASES,
             variants=_rig_variants(),
             components=dict(RIG_COMPONENTS),
             connections=RIG_CONNECTIONS,
             record=RIG_RECORD,
             variant_wiring={"paper-exact": "exact", "tracking-exact": "exact"},
             report="rig",
+            criteria=RIG_BARS,
         ),
     )
 }

@@ -55,16 +55,14 @@ from fmu_common.cosim.engine import WARNING, Batch, CallFailedError, Engine, Tra
 from fmu_common.cosim.schedule import Schedule, Signal, Wiring, WiringError, evaluation_plan, schedule
 
 from . import native_loop
-from .paths import EXTRACT_DIR, FMU_DIR
-from .recording import BLOCK, InMemory, Recorder
+from .paths import EXTRACT_DIR, FMU_DIR, fmu_path
+from .recording import BLOCK, STEP_TOLERANCE, InMemory, Recorder, Strided, stride_of
 from .results import RunResult
 
 # FMI type of a variable -> the suffix of fmi2Get*/fmi2Set* and the ctypes element type
 _KINDS = {"Real": ("Real", fmi2Real), "Integer": ("Integer", fmi2Integer), "Enumeration": ("Integer", fmi2Integer),
           "Boolean": ("Boolean", fmi2Boolean)}
 _LOG_LINES = 8  # FMU log lines kept per component for the error messages
-#: The tolerance on a stop time or output interval that should be a whole number of steps.
-STEP_TOLERANCE = 1e-9
 
 
 class MasterError(RuntimeError):
@@ -205,7 +203,7 @@ class Master:
     Parameters
     ----------
     components : dict
-        Instance name -> model identifier (``fmus/<id>.fmu``).
+        Instance name -> model identifier (``fmu_dir/<id>.fmu``) or the path of an ``.fmu`` file.
     connections : sequence of (str, str)
         ``("plant.omega2", "abc.omega2")``: source output -> destination input.
     parameters : dict
@@ -247,7 +245,7 @@ class Master:
         self.components: dict[str, Component] = {}
         self._callbacks = self._make_callbacks()
         for name, model in components.items():
-            path = Path(fmu_dir) / f"{model}.fmu"
+            path = fmu_path(model, fmu_dir)
             if not path.exists():
                 raise MasterError(f"{path} not found: run `python -m scenarios build`")
             md = read_model_description(str(path))
@@ -344,11 +342,14 @@ class Master:
         n_steps = round(stop_time / step)
         if abs(n_steps * step - stop_time) > STEP_TOLERANCE * max(1.0, stop_time):
             raise MasterError(f"stop time {stop_time} is not a multiple of the step {step}")
-        stride = 1
+        recorder = recorder or InMemory()
         if output_interval is not None:
-            stride = round(output_interval / step) if math.isfinite(output_interval) else 0
-            if stride < 1 or abs(stride * step - output_interval) > STEP_TOLERANCE * max(step, output_interval):
-                raise MasterError(f"output interval {output_interval!r} s is not a whole multiple of the step {step} s")
+            try:
+                stride = stride_of(output_interval, step)
+            except ValueError as exc:
+                raise MasterError(f"output interval {exc}") from None
+            if stride > 1:
+                recorder = Strided(recorder, stride)
         if self.jacobi_time_grid not in ("ns", "kh"):
             raise MasterError(f"jacobi_time_grid must be 'ns' or 'kh', got {self.jacobi_time_grid!r}")
         record = list(record or [])
@@ -365,8 +366,8 @@ class Master:
                 comp.c = comp.fmu.component
                 instantiated.append(comp)
             with _ctrl_c_between_steps() as stop:
-                return self._simulate(n_steps, step, stride, record, rec_refs, divergence_limit, params, time_steps,
-                                      recorder or InMemory(), stop)
+                return self._simulate(n_steps, step, record, rec_refs, divergence_limit, params, time_steps,
+                                      recorder, stop)
         finally:
             for comp in instantiated:  # the libraries stay loaded for the next run
                 self._raw(comp, "fmi2Terminate")
@@ -409,7 +410,7 @@ class Master:
             if self._raw(comp, "fmi2ExitInitializationMode") > WARNING:
                 raise self._failure(comp.name, "refused its parameters at fmi2ExitInitializationMode")
 
-    def _simulate(self, n_steps: int, step: float, stride: int, record: list[str], rec_refs: list[Signal],
+    def _simulate(self, n_steps: int, step: float, record: list[str], rec_refs: list[Signal],
                   limit: float, params: dict[str, Any], time_steps: bool, recorder: Recorder,
                   stop: threading.Event) -> RunResult:
         step_times = [0.0] * len(self.components) if time_steps else None
@@ -430,9 +431,9 @@ class Master:
         extra: dict[str, Any] = {}
         try:
             if native is not None:
-                stopped = self._run_native(native, keep, n_steps, stride, step, step_ns, ns_grid, step_times, stop)
+                stopped = self._run_native(native, keep, n_steps, step, step_ns, ns_grid, step_times, stop)
             else:
-                stopped = self._run_python(engine, keep, n_steps, stride, step, step_ns, ns_grid, stop)
+                stopped = self._run_python(engine, keep, n_steps, step, step_ns, ns_grid, stop)
         except MasterError as exc:  # an FMU refused: the run ends here, with what it recorded
             stopped = str(exc)
         except KeyboardInterrupt:  # what was recorded is kept (a streamed file stays whole)
@@ -444,7 +445,7 @@ class Master:
             extra["doStep_s"] = dict(zip(self.components, step_times, strict=True))
         return recorder.finish(stopped, extra)
 
-    def _run_python(self, engine: Engine, keep: _Keeper, n_steps: int, stride: int, step: float, step_ns: int,
+    def _run_python(self, engine: Engine, keep: _Keeper, n_steps: int, step: float, step_ns: int,
                     ns_grid: bool, stop: threading.Event) -> str | None:
         def time_of(k: int) -> float:
             return (k * step_ns) / 1e9 if ns_grid else k * step
@@ -452,19 +453,18 @@ class Master:
         pending: list[tuple] = []  # rows of the block, converted by numpy at once: cheaper than by row
         record = engine.record
         try:
-            for k, t in engine.steps(n_steps, time_of, None if ns_grid else step):
+            for _k, t in engine.steps(n_steps, time_of, None if ns_grid else step):
                 if stop.is_set():
                     raise KeyboardInterrupt
-                if k % stride == 0 or k == n_steps:
-                    keep.times[keep.row] = t
-                    pending.append(record())
-                    keep.row += 1
-                    if keep.row == BLOCK:
-                        keep.rows[:] = pending
-                        pending.clear()
-                        stopped = keep.flush()
-                        if stopped:
-                            return stopped
+                keep.times[keep.row] = t
+                pending.append(record())
+                keep.row += 1
+                if keep.row == BLOCK:
+                    keep.rows[:] = pending
+                    pending.clear()
+                    stopped = keep.flush()
+                    if stopped:
+                        return stopped
         except CallFailedError as exc:
             raise self._failure(exc.comp, exc.what) from None
         finally:
@@ -484,7 +484,7 @@ class Master:
         steps = native_loop.step_program(backend.native_steps())
         return f, programs[0], programs[1], steps, native_loop.record_program(engine.record_cells)
 
-    def _run_native(self, native: tuple, keep: _Keeper, n_steps: int, stride: int, step: float, step_ns: int,
+    def _run_native(self, native: tuple, keep: _Keeper, n_steps: int, step: float, step_ns: int,
                     ns_grid: bool, step_times: list[float] | None, stop: threading.Event) -> str | None:
         """The loop in C, paused for each full block of rows (and every ``native_loop.MAX_STEPS`` steps,
         for a Ctrl-C); ``step_times`` gets the doStep times."""
@@ -495,7 +495,7 @@ class Master:
             while True:
                 row.value = keep.row
                 code = f(ev.ops, ev.n, tr.ops, tr.n, st.ops, st.n, rec, len(keep.names), keep.times.ctypes.data,
-                         keep.rows.ctypes.data, ctypes.byref(k), ctypes.byref(after), n_steps, stride, step, step_ns,
+                         keep.rows.ctypes.data, ctypes.byref(k), ctypes.byref(after), n_steps, step, step_ns,
                          int(ns_grid), ctypes.byref(row), BLOCK, native_loop.MAX_STEPS, step_s, ctypes.byref(bad))
                 keep.row = row.value
                 if stop.is_set():

@@ -102,8 +102,8 @@ static int64_t run_ops(op_t *ops, int64_t n, double t, double h, double *step_s)
 }
 
 /*
- * Steps k = *k_io .. n_steps of the master's loop: evaluate, record every stride-th step (and
- * the last) into row *row_io of the block (times, rows), transfer, doStep. It pauses when the
+ * Steps k = *k_io .. n_steps of the master's loop: evaluate, record the step into row *row_io
+ * of the block (times, rows), transfer, doStep. It pauses when the
  * block holds `block` rows, before that step's transfer (the master checks and keeps the block
  * and calls again with *row_io = 0 and *after_record_io = 1 to go on), after max_steps doSteps
  * (4: the master handles a Ctrl-C between calls), after the last step, or at a failure: 0 done
@@ -112,7 +112,7 @@ static int64_t run_ops(op_t *ops, int64_t n, double t, double h, double *step_s)
  */
 int master_loop(op_t *eval, int64_t n_eval, op_t *transfer, int64_t n_transfer, op_t *steps, int64_t n_step_ops,
                 const rec_t *rec, int64_t n_rec, double *times, double *rows, int64_t *k_io, int *after_record_io,
-                int64_t n_steps, int64_t stride, double step, int64_t step_ns, int ns_grid, int64_t *row_io,
+                int64_t n_steps, double step, int64_t step_ns, int ns_grid, int64_t *row_io,
                 int64_t block, int64_t max_steps, double *step_s, int64_t *fail_op) {
     int64_t row = *row_io, stepped = 0;
     int resume = *after_record_io;
@@ -125,16 +125,14 @@ int master_loop(op_t *eval, int64_t n_eval, op_t *transfer, int64_t n_transfer, 
                 *k_io = k, *row_io = row, *fail_op = bad;
                 return 1;
             }
-            if (k % stride == 0 || k == n_steps) {
-                times[row] = t;
-                double *r = rows + row * n_rec;
-                for (int64_t j = 0; j < n_rec; j++)
-                    r[j] = rec[j].is_int ? (double)*(const int *)rec[j].src : *(const double *)rec[j].src;
-                row++;
-                if (row == block) {
-                    *k_io = k, *row_io = row, *after_record_io = 1;
-                    return 0;
-                }
+            times[row] = t;
+            double *r = rows + row * n_rec;
+            for (int64_t j = 0; j < n_rec; j++)
+                r[j] = rec[j].is_int ? (double)*(const int *)rec[j].src : *(const double *)rec[j].src;
+            row++;
+            if (row == block) {
+                *k_io = k, *row_io = row, *after_record_io = 1;
+                return 0;
             }
         }
         resume = 0;

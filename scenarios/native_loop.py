@@ -79,7 +79,7 @@ def _load(target: Path) -> Any | None:
     p64 = ctypes.POINTER(ctypes.c_int64)
     f.argtypes = [ctypes.POINTER(Op), ctypes.c_int64, ctypes.POINTER(Op), ctypes.c_int64, ctypes.POINTER(Op),
                   ctypes.c_int64, ctypes.POINTER(Rec), ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, p64,
-                  ctypes.POINTER(ctypes.c_int), ctypes.c_int64, ctypes.c_int64, ctypes.c_double, ctypes.c_int64,
+                  ctypes.POINTER(ctypes.c_int), ctypes.c_int64, ctypes.c_double, ctypes.c_int64,
                   ctypes.c_int, p64, ctypes.c_int64, ctypes.c_int64, ctypes.c_void_p, p64]
     return f
 

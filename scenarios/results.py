@@ -19,16 +19,25 @@ class RunResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+def csv_header(names: list[str]) -> str:
+    """The CSV's first line: the quoted names, time first."""
+    return ",".join(f'"{n}"' for n in ["time", *names]) + "\n"
+
+
+def csv_lines(times: np.ndarray, rows: np.ndarray) -> str:
+    """Rows of the CSV: time, then the values, each the shortest text that reads back as the same double."""
+    table = np.column_stack([times, rows]).tolist()
+    return "".join(",".join(map(repr, row)) + "\n" for row in table)
+
+
 def write_csv(path: Path, result: RunResult) -> Path:
     """CSV after the FMI cross-check rules: quoted header, time first, one row per sample."""
     names = list(result.data)
     path.parent.mkdir(parents=True, exist_ok=True)
-    table = np.column_stack([result.time, *(result.data[n] for n in names)]) if len(result.time) else None
     with path.open("w") as f:
-        f.write(",".join(f'"{n}"' for n in ["time", *names]) + "\n")
-        if table is not None:
-            for row in table.tolist():
-                f.write(",".join(map(repr, row)) + "\n")
+        f.write(csv_header(names))
+        if len(result.time):
+            f.write(csv_lines(result.time, np.column_stack([result.data[n] for n in names])))
     return path
 
 

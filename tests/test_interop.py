@@ -74,11 +74,11 @@ def test_libcosim_reproduces_the_master_jacobi(fmus, tmp_path, name):
 def test_libcosim_holds_the_tracking_bars(fmus):
     """libcosim (Jacobi, its own time grid), 20 s of tracking: the bars of the master's runs."""
     from scenarios.interop.libcosim import run_libcosim
-    from scenarios.report.metrics import phase_metrics
+    from scenarios.report.metrics import metrics_of
 
     scenario = SCENARIOS["tracking"].shortened(20.0)
     lc = run_libcosim(scenario, record=("plant.omega2", "ref.y_d", "switch.u", "abc.theta1_hat", "abc.theta2_hat"))
-    m = phase_metrics(lc.time, lc.data, scenario.phases[1])
+    m = metrics_of(lc.time, lc.data, scenario.phases)[1]
     assert m.rms_settled < 0.1 and m.saturated < 1.0, m  # measured: 0.017, 0 %
 
 

@@ -12,7 +12,7 @@ import pytest
 
 from scenarios.catalog import SCENARIOS
 from scenarios.master import Master, MasterError
-from scenarios.run import run_scenario
+from scenarios.run import RunSettings, run_scenario
 from tests.closed_loop import COMPARED, run_master
 from tests.monolithic import simulate_closed_loop
 
@@ -200,8 +200,8 @@ def test_a_delayed_boolean_connection_takes_the_python_step(fmus):
 
 @pytest.mark.parametrize("name", list(SCENARIOS))
 def test_every_scenario_runs_shortened(fmus, tmp_path, name):
-    report = run_scenario(SCENARIOS[name], tmp_path, stop_time=1.0, plot=(name == "backlash-width"))
-    for path in report.csv_files:
+    report = run_scenario(SCENARIOS[name], tmp_path, RunSettings(stop_time=1.0), plot=(name == "backlash-width"))
+    for path in report.files["csv"]:
         header = path.read_text().splitlines()[0]
         assert header.startswith('"time","plant.omega1"')
     assert (tmp_path / f"{name}_metrics.json").exists()
@@ -234,6 +234,12 @@ def test_a_ctrl_c_during_a_run_exits_130_without_a_traceback(fmus, tmp_path):
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, (out, err)
     assert "interrupted" in err and "Traceback" not in err, err
+    # the streamed file is whole up to the interruption: every line complete, times one step apart
+    from scenarios.results import read_csv
+
+    t, data = read_csv(tmp_path / "paper.csv")
+    assert len(t) > 100 and np.allclose(np.diff(t), 1e-3) and set(data) == set(SCENARIOS["paper"].record)
+    assert (tmp_path / "paper.csv").read_text().endswith("\n")
 
 
 def test_ssp_export_is_valid_and_complete(fmus, tmp_path):

@@ -9,7 +9,7 @@ import pytest
 
 from fmu_common import rig
 from scenarios.catalog import SCENARIOS
-from scenarios.run import run_scenario
+from scenarios.run import RunSettings, run_scenario
 
 pytestmark = pytest.mark.slow  # runs of 20 to 40 s of the scenarios
 
@@ -23,8 +23,9 @@ def _phases(report):
 @pytest.mark.parametrize("ordering", ["gauss-seidel", "jacobi"])
 def test_paper_claims(fmus, tmp_path, ordering):
     # 20 s instead of 100 s: the PID settles in ~2 s, the switch is at 10 s
-    report = run_scenario(SCENARIOS["paper"], tmp_path, stop_time=20.0, plot=False, ordering=ordering)
+    report = run_scenario(SCENARIOS["paper"], tmp_path, RunSettings(stop_time=20.0, ordering=ordering), plot=False)
     res = report.results[""]
+    assert report.passed, report.lines()  # its criteria: in the band from the switch on, unsaturated
     m = _phases(report)
     assert res.stopped is None
     assert m["ABC"].settling_time == 0.0  # in the ±1 % band from the switch on, under either ordering
@@ -43,25 +44,24 @@ def test_paper_claims(fmus, tmp_path, ordering):
 @pytest.mark.parametrize("ordering", ["gauss-seidel", "jacobi"])
 def test_tracking_through_reversals(fmus, tmp_path, ordering):
     """From 1 s after the switch: RMS(ω2 − y_d) < 0.1 rad/s, the command saturated on < 1 % of the samples."""
-    report = run_scenario(SCENARIOS["tracking"], tmp_path, stop_time=20.0, plot=False, ordering=ordering)
+    report = run_scenario(SCENARIOS["tracking"], tmp_path, RunSettings(stop_time=20.0, ordering=ordering), plot=False)
     m = _phases(report)
+    assert report.passed, report.lines()
     assert report.results[""].stopped is None
     assert m["ABC"].rms_settled < 0.1 and m["ABC"].saturated < 1.0, m["ABC"]  # measured: 0.017, 0 %
     assert m["ABC"].rms_settled < 0.2 * m["PID"].rms_settled, (m["ABC"], m["PID"])
 
 
-def test_paper_as_printed_ends_cleanly_and_says_what_happened(fmus, tmp_path):
-    report = run_scenario(SCENARIOS["paper-as-printed"], tmp_path, stop_time=20.0, plot=True)
+def test_paper_as_printed_diverges_cleanly_and_says_where(fmus, tmp_path):
+    """The printed law (38), (41) does not hold the speed: the run stops at the divergence (after the switch at
+    10 s; measured: t = 10.494 s, abc.V beyond 1e6), which its criterion expects, and still leaves its figure."""
+    report = run_scenario(SCENARIOS["paper-as-printed"], tmp_path, RunSettings(stop_time=20.0), plot=True)
     res = report.results[""]
     m = _phases(report)
     assert m["PID"].settling_time < 5.0
-    # the printed law does not hold the speed: either it diverges (and the run says where),
-    # or its error stays far outside the band
-    if res.stopped:
-        assert "t = " in res.stopped
-        assert math.isnan(m["ABC"].rms_error)
-    else:
-        assert m["ABC"].rms_error > 0.1
+    assert res.stopped.startswith("diverged at t = 10.")
+    assert math.isnan(m["ABC"].rms_error)  # the phase did not end: no figures
+    assert report.passed and [v.criterion.text for v in report.verdicts] == ["diverges"]
     assert report.figure.exists()
 
 

@@ -21,7 +21,7 @@ from fmu_common import rig
 from scenarios.catalog import SCENARIOS
 from scenarios.cli import grid_axis, main, sample
 from scenarios.paths import ROOT
-from scenarios.run import run_scenario
+from scenarios.run import RunSettings, run_scenario
 from scenarios.sweep import summary, worker
 from scenarios.sweep.plan import plan, run_id
 from scenarios.sweep.run import run_sweep
@@ -250,9 +250,9 @@ def test_worker_records_ok_diverged_failed_and_reuses_its_master(fmus, tmp_path)
         diverged = worker.run(runs[("paper-as-printed", 0.05)], bundle)
         failed = worker.run(runs[("paper", -0.05)], bundle)
         again = worker.run(runs[("paper", 0.05)], bundle)
-        assert worker.loaded_masters() == 1  # one wiring: one master loaded for every run of the process
+        assert len(worker.PROCESS.masters) == 1  # one wiring: one master loaded for every run of the process
     finally:
-        worker.release()
+        worker.PROCESS.release()
     assert ok["status"] == "ok" and ok["reason"] is None and ok["t_end"] == 2.0
     assert diverged["status"] == "diverged" and diverged["reason"].startswith("diverged at t = ")
     assert 1.0 < diverged["t_end"] < 2.0 and math.isnan(diverged["ABC.rms_error"])
@@ -260,8 +260,8 @@ def test_worker_records_ok_diverged_failed_and_reuses_its_master(fmus, tmp_path)
     assert failed["status"] == "failed" and "alpha" in failed["reason"] and math.isnan(failed["PID.iae"])
     assert _table([again]) == _table([ok])  # a loaded master runs again as new, also after a refusal
     # the same figures as `python -m scenarios run` with the same parameters
-    report = run_scenario(SCENARIOS["paper"], tmp_path, stop_time=2.0, overrides=runs[("paper", 0.05)].values,
-                          plot=False)
+    report = run_scenario(SCENARIOS["paper"], tmp_path,
+                          RunSettings(stop_time=2.0, overrides=runs[("paper", 0.05)].values), plot=False)
     for _, m in report.metrics:
         assert ok[f"{m.phase}.rms_error"] == m.rms_error and ok[f"{m.phase}.iae"] == m.iae
 

@@ -39,7 +39,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..paths import FMU_DIR
+from ..paths import FMU_DIR, require
 
 TOOL = "PythonFMU"
 START, STOP, STEP = 0.0, 1.5, 2e-3  # 751 samples: the tool's own output interval for 1.5 s is 2 ms
@@ -189,6 +189,7 @@ def export_crosscheck(out_dir: Path, fmu_dir: Path = FMU_DIR, tool: str = TOOL, 
 
 def check_crosscheck(out_dir: Path, timeout: float = 600.0) -> list[str]:
     """Run FMPy's cross-check and vendor-repository validation on ``out_dir``; return the problems (none: passed)."""
+    require("scipy", "FMPy's cross-check")
     out_dir = Path(out_dir).resolve()
     report = out_dir / "report.html"
     problems: list[str] = []

@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from ..catalog import SCENARIOS, Scenario
-from ..paths import FMU_DIR
+from ..paths import FMU_DIR, require
 from ..results import RunResult, read_csv, write_csv
 from .ssp import export_ssp
 
@@ -160,6 +160,7 @@ def run_libcosim(scenario: Scenario | str, stop_time: float | None = None, step:
     less than the cores; 0 steps the FMUs in the calling thread, the fastest for a single FMU
     or a container, see INTEROP.md). Raises :class:`LibcosimError` when libcosim refuses, fails or crashes.
     """
+    require("libcosimpy", "libcosim")
     if isinstance(scenario, str):
         scenario = SCENARIOS[scenario]
     if stop_time is not None:

@@ -17,7 +17,7 @@ from xml.etree.ElementTree import Element, SubElement, register_namespace, tostr
 from fmpy import read_model_description
 
 from ..catalog import Scenario
-from ..paths import FMU_DIR
+from ..paths import FMU_DIR, fmu_name, fmu_path
 
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
@@ -72,7 +72,7 @@ def system_structure(scenario: Scenario, parameters: dict[str, Any], stop_time: 
     * the DefaultExperiment carries libcosim's fixed-step algorithm with the same base step,
       and ``worker_threads`` (libcosim's default: one less than the cores) when given.
     """
-    mds = {c: read_model_description(str(fmu_dir / f"{m}.fmu")) for c, m in scenario.components.items()}
+    mds = {c: read_model_description(str(fmu_path(m, fmu_dir))) for c, m in scenario.components.items()}
     used: dict[str, set[str]] = defaultdict(set)
     for src, dst in scenario.connections:
         for ref in (src, dst):
@@ -90,7 +90,7 @@ def system_structure(scenario: Scenario, parameters: dict[str, Any], stop_time: 
     ssv_files: dict[str, bytes] = {}
     for comp, model in scenario.components.items():
         variables = {v.name: v for v in mds[comp].modelVariables}
-        element = SubElement(elements, f"{{{SSD}}}Component", name=comp, source=f"resources/{model}.fmu",
+        element = SubElement(elements, f"{{{SSD}}}Component", name=comp, source=f"resources/{fmu_name(model)}",
                              type="application/x-fmu-sharedlibrary")
         connectors = SubElement(element, f"{{{SSD}}}Connectors")
         for var in sorted(used[comp], key=lambda n: variables[n].valueReference):
@@ -127,7 +127,7 @@ def export_ssp(scenario: Scenario, path: Path, parameters: dict[str, Any] | None
     ssd, ssvs = system_structure(scenario, params, stop_time or scenario.stop_time, fmu_dir, step, worker_threads)
     entries = {"SystemStructure.ssd": ssd, **ssvs}
     for model in sorted(set(scenario.components.values())):
-        entries[f"resources/{model}.fmu"] = (fmu_dir / f"{model}.fmu").read_bytes()
+        entries[f"resources/{fmu_name(model)}"] = fmu_path(model, fmu_dir).read_bytes()
     path.parent.mkdir(parents=True, exist_ok=True)
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as z:
         for name in sorted(entries):

@@ -1,16 +1,13 @@
-"""Figures of a scenario run (matplotlib, no screen needed)."""
+"""Figures of a scenario run (matplotlib's object API: no pyplot, no backend, no screen needed)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
-from ..catalog import Scenario  # noqa: E402
-from ..results import RunResult  # noqa: E402
+from ..catalog import Scenario
+from ..results import RunResult
 
 PANELS = (
     ("plant.omega1", "motor speed ω1 [rad/s]", "Motor speed (paper Fig. 3c)"),
@@ -18,34 +15,46 @@ PANELS = (
     ("plant.omega2", "load speed ω2 [rad/s]", "Load speed and reference"),
     ("switch.u", "command u_a [V]", "Applied command"),
     ("abc.theta1_hat", "θ̂1 [rad]", "Backlash estimate θ̂1 (true: δ)"),
-    ("abc.theta2_hat", "θ̂2 [1/s²]", "Friction estimate θ̂2 (true: α/J2)"),
+    ("abc.theta2_hat", "θ̂2 [rad/s²]", "Friction estimate θ̂2 (true: α/J2)"),
 )
+#: The signals each kind of report draws (``Scenario.report``): what a run keeps for its figure.
+PLOTTED: dict[str, tuple[str, ...]] = {
+    "": (*(signal for signal, _, _ in PANELS), "ref.y_d"),
+    "rig": ("plant.omega2", "ref.y_d", "switch.u"),
+}
 
 
-def save_figure(fig: plt.Figure, path: Path, dpi: int = 110, tight: bool = True) -> Path:
-    """Write ``fig`` to ``path`` (its folder made), close it and return ``path``."""
+def save_figure(fig: Figure, path: Path, dpi: int = 110, tight: bool = True) -> Path:
+    """Write ``fig`` to ``path`` (its folder made) and return ``path``."""
     if tight:
         fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)
-    plt.close(fig)
     return path
 
 
 def plot_run(scenario: Scenario, results: dict[str, RunResult], path: Path,
              truths: dict[str, tuple[float, float]] | None = None) -> Path:
-    """Save the scenario's figure to ``path``: one panel per signal, one line per variant."""
-    fig, axes = plt.subplots(3, 2, figsize=(13, 10), sharex=True)
+    """Save the scenario's figure to ``path``: one panel per signal, one line per variant.
+
+    A panel whose signal the scenario does not have (a user's wiring) says so.
+    """
+    fig = Figure(figsize=(13, 10))
+    axes = fig.subplots(3, 2, sharex=True)
     switch_times = {p.start for p in scenario.phases[1:]}
     for ax, (signal, ylabel, title) in zip(axes.flat, PANELS, strict=True):
         for label, res in results.items():
+            if signal not in res.data:
+                continue
             name = label or scenario.name
             ax.plot(res.time, res.data[signal], lw=1.0, label=name)
-            if signal == "plant.omega2":
+            if signal == "plant.omega2" and "ref.y_d" in res.data:
                 ax.plot(res.time, res.data["ref.y_d"], "k--", lw=0.8, label=f"y_d ({name})" if label else "y_d")
             if truths and signal in ("abc.theta1_hat", "abc.theta2_hat"):
                 value = truths[label][0 if signal == "abc.theta1_hat" else 1]
                 ax.axhline(value, color=ax.lines[-1].get_color(), ls=":", lw=0.8, label=f"true ({name})")
+        if not ax.lines:
+            ax.text(0.5, 0.5, f"{signal}: not in this scenario", ha="center", va="center", transform=ax.transAxes)
         for ts in switch_times:
             ax.axvline(ts, color="red", ls="--", lw=0.9, label=f"switch at {ts:g} s")
         ax.set_title(title, fontsize=10)

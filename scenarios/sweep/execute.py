@@ -59,12 +59,21 @@ class Counts:
         return f"ok={self.ok} diverged={self.diverged} failed={self.failed}"
 
 
+#: How long a sweep waits for the scheduler of ``--scheduler`` [s].
+CONNECT_TIMEOUT = 5.0
+
+
 @contextmanager
 def connect(workers: int | None = None, scheduler: str | None = None) -> Iterator[Client]:
     """A Dask client: on the cluster at ``scheduler`` (``tcp://host:port``), else on a new
     ``LocalCluster`` of ``workers`` single-threaded processes, shut down on exit."""
     if scheduler:
-        with Client(scheduler) as client:
+        try:  # a scheduler that is not there: one line after CONNECT_TIMEOUT, not Dask's 30 s and traceback
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
+        except (OSError, TimeoutError) as exc:
+            raise RuntimeError(f"--scheduler {scheduler}: no Dask scheduler answers there within "
+                               f"{CONNECT_TIMEOUT:g} s ({type(exc).__name__})") from None
+        with client:
             yield client
         return
     # SIGINT ignored while the worker processes start, which inherit it: Ctrl-C in a terminal

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ..catalog import SCENARIOS, Scenario
+from ..catalog import Scenario
 from .studies import Study
 
 #: Hex digits of a run id (64 bits: no collision among any sweep's runs in practice).
@@ -51,6 +51,13 @@ class RunSpec:
         The study's seed for a Monte Carlo run, None on a pure grid.
     sample : int or None
         Index of the Monte Carlo draw.
+    record : tuple of str, optional
+        The signals written to ``signals`` (default: the scenario's).
+    stride : int
+        Steps per written row (``--output-interval`` over the step).
+    signals : str, optional
+        The CSV the run's signals are written to (``--record``/``--output-interval``); None: none.
+        Neither changes the run's id: the metrics come from every step.
     """
 
     run_id: str
@@ -63,6 +70,9 @@ class RunSpec:
     ordering: str
     seed: int | None = None
     sample: int | None = None
+    record: tuple[str, ...] | None = None
+    stride: int = 1
+    signals: str | None = None
 
 
 def _canonical(value: Any) -> Any:
@@ -130,7 +140,7 @@ def plan(study: Study, stop_time: float | None = None, step: float | None = None
         raise ValueError(f"--set {', '.join(sorted(clash))}: the study varies it")
     if stop_time is not None and not (math.isfinite(stop_time) and stop_time > 0):
         raise ValueError(f"stop time must be finite and > 0, got {stop_time}")
-    scenarios = [SCENARIOS[name] for name in study.scenarios]
+    scenarios = study.resolved()
     if stop_time is not None:
         scenarios = [s.shortened(stop_time) for s in scenarios]
     runs = []

@@ -7,14 +7,13 @@ done twice, even after a SIGKILL (a run in flight then has no row and runs again
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from fmpy import read_model_description
-
 from .. import build
-from ..paths import FMU_DIR
+from ..recording import stride_of
+from ..validate import ScenarioError, check_scenario
 from . import summary
 from .execute import Counts, connect, execute, stop_requests
 from .plan import RunSpec, plan
@@ -48,20 +47,26 @@ class SweepReport:
     figure: Path | None
 
 
-def check_names(specs: list[RunSpec], names: list[str], fmu_dir: Path = FMU_DIR) -> None:
-    """Refuse a ``comp.param`` that no FMU of the runs has, before a whole sweep fails on it."""
-    variables: dict[str, set[str]] = {}
-    for spec in specs:
-        for comp, model in spec.scenario.components.items():
-            if comp not in variables:
-                md = read_model_description(str(Path(fmu_dir) / f"{model}.fmu"))
-                variables[comp] = {v.name for v in md.modelVariables}
-    for name in names:
-        comp, _, var = name.partition(".")
-        if comp not in variables:
-            raise ValueError(f"'{name}': no component '{comp}' (have {', '.join(variables)})")
-        if var not in variables[comp]:
-            raise ValueError(f"'{name}': {comp} has no variable '{var}'")
+def check_study(study: Study, overrides: dict[str, Any], record: tuple[str, ...] | None) -> None:
+    """Refuse, in one line, a ``--set``, varied parameter or ``--record`` name that a scenario of the
+    study does not have, before a whole sweep fails on it."""
+    for scenario in study.resolved():
+        checker = check_scenario(scenario, overrides=overrides, record=record)
+        for name, values in study.grid.items():
+            checker.start_value(name, float(values[0]), "--grid")
+        for name in study.samples:
+            checker.start_value(name, 0.0, "--sample")
+
+
+def _with_signals(spec: RunSpec, out_dir: Path, record: tuple[str, ...] | None,
+                  output_interval: float | None) -> RunSpec:
+    try:
+        stride = stride_of(output_interval, spec.step) if output_interval is not None else 1
+    except ValueError as exc:
+        raise ScenarioError(f"--output-interval: {exc}") from None
+    present = tuple(r for r in record if r.split(".", 1)[0] in spec.scenario.components) if record else None
+    path = (out_dir / "signals" / f"{spec.run_id}.csv").resolve()
+    return replace(spec, record=present, stride=stride, signals=str(path))
 
 
 def status_counts(rows: list[dict[str, Any]]) -> Counts:
@@ -74,7 +79,8 @@ def status_counts(rows: list[dict[str, Any]]) -> Counts:
 
 def run_sweep(study: Study, out_dir: Path, stop_time: float | None = None, step: float | None = None,
               overrides: dict[str, Any] | None = None, ordering: str = "gauss-seidel", workers: int | None = None,
-              scheduler: str | None = None, progress: bool | None = None, plot: bool = True) -> SweepReport:
+              scheduler: str | None = None, progress: bool | None = None, plot: bool = True,
+              record: tuple[str, ...] | None = None, output_interval: float | None = None) -> SweepReport:
     """Run (or resume) ``study`` into ``out_dir`` and write its table, summary and figure.
 
     Parameters
@@ -97,11 +103,19 @@ def run_sweep(study: Study, out_dir: Path, stop_time: float | None = None, step:
         Progress bar (None: on a terminal only).
     plot : bool
         Write the figure.
+    record : tuple of str, optional
+        With it (or ``output_interval``), each run writes these signals (default: the
+        scenario's) to ``signals/<run_id>.csv`` in ``out_dir`` (on a remote cluster, a folder
+        the workers share).
+    output_interval : float, optional
+        Time between the written rows [s], a whole multiple of the step.
     """
     if build.missing_fmus():
         build.build_all()
+    check_study(study, dict(overrides or {}), record)
     specs = plan(study, stop_time, step, ordering, overrides)
-    check_names(specs, [*(overrides or {}), *study.varied()])
+    if record is not None or output_interval is not None:
+        specs = [_with_signals(s, Path(out_dir), record, output_interval) for s in specs]
     with ResultStore(out_dir) as store:
         done = store.done()
         todo = [s for s in specs if s.run_id not in done]

@@ -10,13 +10,14 @@ scenario runs at every point, so the scenarios of a study are compared on the sa
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from fmu_common import rig
 
-from ..catalog import SCENARIOS
+from ..catalog import SCENARIOS, Scenario
 
 #: Significant digits a grid value is rounded to, so ``0:0.04:9`` gives 0.015, not 0.015000000000000001
 #: (and the run ids do not hang on the last bit of a linspace).
@@ -112,6 +113,9 @@ class Study:
         first N draws do not change when ``n_samples`` grows.
     panels : tuple of (str, str)
         (scenario, phase) pairs of the summary figure, in order; empty for all of them.
+    catalog : mapping, optional
+        Where ``scenarios`` are looked up (default: :data:`~scenarios.catalog.SCENARIOS`); a
+        user's scenario file gives its own.
     """
 
     name: str
@@ -122,9 +126,10 @@ class Study:
     n_samples: int = 0
     seed: int = 0
     panels: tuple[tuple[str, str], ...] = ()
+    catalog: Mapping[str, Scenario] | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
-        unknown = [s for s in self.scenarios if s not in SCENARIOS]
+        unknown = [s for s in self.scenarios if s not in (self.catalog or SCENARIOS)]
         if unknown:
             raise ValueError(f"study {self.name}: unknown scenario {', '.join(unknown)}")
         both = set(self.grid) & set(self.samples)
@@ -136,6 +141,10 @@ class Study:
             raise ValueError(f"study {self.name}: --samples without a distribution (--sample comp.param=...)")
         if any(len(v) == 0 for v in self.grid.values()):
             raise ValueError(f"study {self.name}: an empty grid axis")
+
+    def resolved(self) -> list[Scenario]:
+        """The study's scenarios."""
+        return [(self.catalog or SCENARIOS)[name] for name in self.scenarios]
 
     def varied(self) -> list[str]:
         """The parameters the study varies: the grid's axes, then the sampled ones."""

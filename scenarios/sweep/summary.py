@@ -14,16 +14,13 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
+from matplotlib.colors import LogNorm
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.colors import LogNorm  # noqa: E402
-
-from ..report.metrics import BAND  # noqa: E402
-from ..report.plots import save_figure  # noqa: E402
-from .studies import Study  # noqa: E402
+from ..report.metrics import BAND
+from ..report.plots import save_figure
+from .studies import Study
 
 _STATUS_MARK = {"diverged": "div", "failed": "fail"}
 _NUMBER = re.compile(r"[-+]?\d[\d.]*(e[-+]?\d+)?")
@@ -121,12 +118,12 @@ def _title(rows: list[dict[str, Any]], scenario: str, phase: str) -> str:
     return f"{scenario} · {phase} phase\nholds ±{BAND:.0%} in {held}/{len(rs)}"
 
 
-def _heatmaps(study: Study, rows: list[dict[str, Any]], panels: list[tuple[str, str]]) -> plt.Figure:
+def _heatmaps(study: Study, rows: list[dict[str, Any]], panels: list[tuple[str, str]]) -> Figure:
     (xname, xs), (yname, ys) = study.grid.items()
     lo, hi = _rms_range(rows, panels)
     norm = LogNorm(lo, hi)
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels) + 1.2, 4.0), squeeze=False,
-                             layout="constrained")
+    fig = Figure(figsize=(4.2 * len(panels) + 1.2, 4.0), layout="constrained")
+    axes = fig.subplots(1, len(panels), squeeze=False)
     image = None
     for ax, (scenario, phase) in zip(axes[0], panels, strict=True):
         grid = np.full((len(ys), len(xs)), np.nan)
@@ -163,11 +160,11 @@ def _extent(xs: tuple[float, ...], ys: tuple[float, ...]) -> tuple[float, float,
     return xs[0] - dx / 2, xs[-1] + dx / 2, ys[0] - dy / 2, ys[-1] + dy / 2
 
 
-def _scatter(study: Study, rows: list[dict[str, Any]], panels: list[tuple[str, str]]) -> plt.Figure:
+def _scatter(study: Study, rows: list[dict[str, Any]], panels: list[tuple[str, str]]) -> Figure:
     params = study.varied()[:4]
     scenarios = list(dict.fromkeys(sc for sc, _ in panels))
-    fig, axes = plt.subplots(len(scenarios), len(params), figsize=(3.2 * len(params) + 0.5, 2.8 * len(scenarios)),
-                             squeeze=False, sharey="row", layout="constrained")
+    fig = Figure(figsize=(3.2 * len(params) + 0.5, 2.8 * len(scenarios)), layout="constrained")
+    axes = fig.subplots(len(scenarios), len(params), squeeze=False, sharey="row")
     for row_axes, scenario in zip(axes, scenarios, strict=True):
         rs = [r for r in rows if r["scenario"] == scenario]
         lo, hi = _rms_range(rs, [p for p in panels if p[0] == scenario])

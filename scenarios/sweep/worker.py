@@ -10,7 +10,6 @@ except to find the worker's scratch folder, so the same function runs in-process
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import math
@@ -24,11 +23,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ..master import Master
-from ..report.metrics import phase_metrics
+from ..paths import fmu_path
+from ..report.metrics import METRIC_NAMES, READ
 from ..results import RunResult
+from ..streaming import StreamRecorder
 from .plan import RunSpec
 
 #: Masters kept loaded per worker process (one per wiring and ordering; every study so far needs one).
@@ -36,22 +35,26 @@ MAX_MASTERS = 4
 
 OK, DIVERGED, FAILED = "ok", "diverged", "failed"
 
-_masters: OrderedDict[tuple, Master] = OrderedDict()
-_fmu_dirs: dict[str, Path] = {}
-_own_scratch: Path | None = None
+
+def bundle_key(model: str) -> str:
+    """The name of a component's FMU in a bundle: its model identifier, or for a user's ``.fmu``
+    file its stem and a hash of its path (two files of one name stay apart)."""
+    if not model.endswith(".fmu"):
+        return model
+    return f"{Path(model).stem}-{hashlib.sha256(model.encode()).hexdigest()[:8]}"
 
 
 @dataclass(frozen=True)
 class FmuBundle:
-    """The FMU files of a sweep, by model identifier, with a digest of their contents."""
+    """The FMU files of a sweep, by :func:`bundle_key`, with a digest of their contents."""
 
     files: dict[str, bytes]
     digest: str
 
     @classmethod
     def from_dir(cls, models: set[str] | list[str], fmu_dir: Path) -> FmuBundle:
-        """Read ``<fmu_dir>/<model>.fmu`` for each model."""
-        files = {m: (Path(fmu_dir) / f"{m}.fmu").read_bytes() for m in sorted(models)}
+        """Read each model's FMU: ``<fmu_dir>/<model>.fmu``, or the model's own ``.fmu`` path."""
+        files = {bundle_key(m): fmu_path(m, fmu_dir).read_bytes() for m in sorted(models)}
         h = hashlib.sha256()
         for name, data in files.items():
             h.update(name.encode() + b"\0" + hashlib.sha256(data).digest())
@@ -70,52 +73,61 @@ class FmuBundle:
         return folder
 
 
-def _scratch() -> Path:
-    """The worker's scratch folder: a Dask worker's local directory (Dask removes it), else a
-    temporary folder of this process (removed by :func:`release`)."""
-    global _own_scratch
-    try:
-        from distributed import get_worker
+class WorkerProcess:
+    """What one worker process keeps across its runs: its loaded masters and its FMU folders.
 
-        return Path(get_worker().local_directory)
-    except ValueError:  # not inside a Dask worker
-        if _own_scratch is None:
-            _own_scratch = Path(tempfile.mkdtemp(prefix="drive-fmus-sweep-"))
-        return _own_scratch
+    A Dask worker process runs many runs; loading the FMUs once per wiring is what makes a run
+    cost only its simulation. There is one per process (:data:`PROCESS`), since the FMUs'
+    libraries are per process too.
+    """
+
+    def __init__(self) -> None:
+        self.masters: OrderedDict[tuple, Master] = OrderedDict()
+        self.fmu_dirs: dict[str, Path] = {}
+        self.own_scratch: Path | None = None
+
+    def scratch(self) -> Path:
+        """A Dask worker's local directory (Dask removes it), else a temporary folder of this
+        process (removed by :meth:`release`)."""
+        try:
+            from distributed import get_worker
+
+            return Path(get_worker().local_directory)
+        except ValueError:  # not inside a Dask worker
+            if self.own_scratch is None:
+                self.own_scratch = Path(tempfile.mkdtemp(prefix="drive-fmus-sweep-"))
+            return self.own_scratch
+
+    def master(self, spec: RunSpec, fmus: FmuBundle) -> Master:
+        """The loaded master for the spec's wiring and ordering (built on first use)."""
+        sc = spec.scenario
+        key = (fmus.digest, tuple(sc.components.items()), tuple(sc.connections), spec.ordering)
+        if key in self.masters:
+            self.masters.move_to_end(key)
+            return self.masters[key]
+        if fmus.digest not in self.fmu_dirs:
+            self.fmu_dirs[fmus.digest] = fmus.materialize(self.scratch())
+        folder = self.fmu_dirs[fmus.digest]
+        components = {comp: bundle_key(model) for comp, model in sc.components.items()}
+        master = Master(components, list(sc.connections), ordering=spec.ordering, fmu_dir=folder,
+                        extract_dir=folder / ".extracted")
+        self.masters[key] = master
+        while len(self.masters) > MAX_MASTERS:
+            self.masters.popitem(last=False)[1].close()
+        return master
+
+    def release(self) -> None:
+        """Unload the masters and forget the FMU folders (removing the process's own temporary one)."""
+        while self.masters:
+            self.masters.popitem()[1].close()
+        self.fmu_dirs.clear()
+        if self.own_scratch is not None:
+            shutil.rmtree(self.own_scratch, ignore_errors=True)
+            self.own_scratch = None
 
 
-def loaded_masters() -> int:
-    """Masters this process keeps loaded."""
-    return len(_masters)
-
-
-def release() -> None:
-    """Unload this process's masters and forget its FMU folders (removing its own temporary one)."""
-    global _own_scratch
-    while _masters:
-        _masters.popitem()[1].close()
-    _fmu_dirs.clear()
-    if _own_scratch is not None:
-        shutil.rmtree(_own_scratch, ignore_errors=True)
-        _own_scratch = None
-
-
-def _master(spec: RunSpec, fmus: FmuBundle) -> Master:
-    """This process's loaded master for the spec's wiring and ordering (built on first use)."""
-    sc = spec.scenario
-    key = (fmus.digest, tuple(sc.components.items()), tuple(sc.connections), spec.ordering)
-    if key in _masters:
-        _masters.move_to_end(key)
-        return _masters[key]
-    if fmus.digest not in _fmu_dirs:
-        _fmu_dirs[fmus.digest] = fmus.materialize(_scratch())
-    folder = _fmu_dirs[fmus.digest]
-    master = Master(sc.components, list(sc.connections), ordering=spec.ordering, fmu_dir=folder,
-                    extract_dir=folder / ".extracted")
-    _masters[key] = master
-    while len(_masters) > MAX_MASTERS:
-        _masters.popitem(last=False)[1].close()
-    return master
+#: This process's worker state.
+PROCESS = WorkerProcess()
 
 
 def identity(spec: RunSpec) -> dict[str, Any]:
@@ -128,12 +140,11 @@ def identity(spec: RunSpec) -> dict[str, Any]:
 
 def metric_columns(spec: RunSpec, result: RunResult | None) -> dict[str, float]:
     """``<phase>.<metric>`` for every phase of the scenario (NaN where undefined or without a result)."""
-    t = result.time if result is not None else np.empty(0)
-    data = result.data if result is not None else {}
+    found = {m.phase: m for m in (result.extra.get("metrics", ()) if result is not None else ())}
     cols = {}
     for phase in spec.scenario.phases:
-        m = phase_metrics(t, data, phase)
-        cols |= {f"{phase.label}.{k}": v for k, v in dataclasses.asdict(m).items() if k != "phase"}
+        m = found.get(phase.label)
+        cols |= {f"{phase.label}.{k}": (getattr(m, k) if m is not None else math.nan) for k in METRIC_NAMES}
     return cols
 
 
@@ -174,9 +185,12 @@ def run(spec: RunSpec, fmus: FmuBundle) -> dict[str, Any]:
     started, cpu = time.perf_counter(), time.process_time()
     result = None
     try:
-        master = _master(spec, fmus)
-        result = master.run(spec.scenario.stop_time, spec.step, record=list(spec.scenario.record),
-                            parameters=spec.parameters)
+        master = PROCESS.master(spec, fmus)
+        sc = spec.scenario
+        recorder = StreamRecorder(csv=Path(spec.signals) if spec.signals else None, phases=sc.phases,
+                                  columns=spec.record, stride=spec.stride, plot=())
+        result = master.run(sc.stop_time, spec.step, record=_recorded(spec), parameters=spec.parameters,
+                            recorder=recorder)
         if result.stopped is None:
             status, reason = OK, None
         else:
@@ -184,3 +198,14 @@ def run(spec: RunSpec, fmus: FmuBundle) -> dict[str, Any]:
     except Exception as exc:  # a sweep records every failure as data and goes on
         status, reason = FAILED, f"{type(exc).__name__}: {exc}"
     return row(spec, status, reason, result, time.perf_counter() - started, time.process_time() - cpu)
+
+
+def _recorded(spec: RunSpec) -> list[str]:
+    """The signals the master records: what the metrics read, and the files' columns."""
+    comps = spec.scenario.components
+    needed = [r for r in READ if r.split(".", 1)[0] in comps and r in _outputs(spec)]
+    return list(dict.fromkeys([*(spec.record or spec.scenario.record), *needed]))
+
+
+def _outputs(spec: RunSpec) -> set[str]:
+    return {*spec.scenario.record, *(src for src, _ in spec.scenario.connections)}
