@@ -134,6 +134,9 @@ class DriveSlave(Fmi2Slave):
     enumerations: tuple[Enumeration, ...] = ()
     #: Rules between parameters, checked at exitInitializationMode and at a set while stepping.
     constraints: tuple[rules.Constraint, ...] = ()
+    #: Put before a variable's name in a refusal: ``"abc."`` for a member of a composite FMU, whose
+    #: host knows the variable as ``abc.J1``.
+    name_prefix: str = ""
     # Built on first use, after the subclass declared its variables.
     _fmi_getters: dict[str, dict[int, Callable[[], Any]]] | None = None
 
@@ -182,7 +185,8 @@ class DriveSlave(Fmi2Slave):
             Defaults: parameters ``fixed``, Real inputs/outputs ``continuous``,
             others ``discrete``.
         kind : type
-            pythonfmu's ``Real``, ``Integer`` or ``Boolean``.
+            pythonfmu's ``Real``, ``Integer``, ``Boolean`` or ``String`` (a String has no rule: any
+            text is stored; an FMU checks what it means in :meth:`parameter_problems`).
         enumeration : str, optional
             Name of an :class:`Enumeration` of the class (Integer-backed; its items are the rule).
         depends_on : sequence of str, optional
@@ -208,7 +212,7 @@ class DriveSlave(Fmi2Slave):
                 variability = "continuous" if kind is Real else "discrete"
         initial = {"parameter": "exact", "input": None, "output": "calculated"}[causality]
         if start is not None:
-            if rules.value_problem(start, rule if kind is not Boolean else None) and kind is not Boolean:
+            if kind in (Real, Integer) and rules.value_problem(start, rule):  # a Boolean, a String: any value
                 raise ValueError(f"{name}: start value {start!r} breaks its own rule")
             setattr(self, name, start)
         var = kind(
@@ -570,12 +574,13 @@ class DriveSlave(Fmi2Slave):
                 continue
             name = entry.name
             if mode not in entry.modes:
-                self.error(f"set{kind}: {name} {entry.refusal} (in {mode}; ignored)")
+                self.error(f"set{kind}: {self.name_prefix}{name} {entry.refusal} (in {mode}; ignored)")
                 continue
             if entry.check is not None:
                 why = entry.check(value)
                 if why:
-                    self.error(f"set{kind}: refused {name} = {value!r}: {name} {why}; kept {state[name]!r}")
+                    shown = self.name_prefix + name
+                    self.error(f"set{kind}: refused {shown} = {value!r}: {shown} {why}; kept {state[name]!r}")
                     continue
             if entry.parameter:
                 changed.append((name, state[name]))
@@ -592,7 +597,7 @@ class DriveSlave(Fmi2Slave):
                                                           if names & set(c.names) and not c.check(self)])
         if broken is None or broken:
             what = "; ".join(c.text for c in broken or ())
-            set_ = ", ".join(f"{n} = {getattr(self, n)!r}" for n, _ in changed)
+            set_ = ", ".join(f"{self.name_prefix}{n} = {getattr(self, n)!r}" for n, _ in changed)
             for name, old in reversed(changed):
                 setattr(self, name, old)
             self.clear_caches()

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from pythonfmu import DefaultExperiment
+from pythonfmu import DefaultExperiment, String
 
 from fmu_common.slave import DriveSlave
 
+from . import profile
 from . import signals as reference
 
 _PARAMETERS = {
@@ -29,8 +30,19 @@ _OUTPUTS = (
 )
 
 
+_PROFILE = ("Path of a CSV speed profile (header, then rows time [s], y_d [rad/s]): y_d is the natural cubic "
+            "spline through them, without y0; empty: the sine. Read at fmi2ExitInitializationMode; relative to "
+            "the working directory")
+
+
 class ReferenceGenerator(DriveSlave):
-    """Speed reference y_d = y0 + A*sin(2*pi*(t - t_ref)/T) with exact derivatives, and a load torque."""
+    """Speed reference y_d = y0 + A*sin(2*pi*(t - t_ref)/T), or a CSV profile, with exact derivatives; a load torque.
+
+    The profile (a fixed String parameter, :mod:`reference_fmu.profile`) is read and fitted at
+    fmi2ExitInitializationMode, which refuses a file that cannot be used (fmi2Error, one log
+    line with the file and the line; the instance stays in initialization mode), and held for
+    the run (it is part of the FMU state): a change of the file afterwards has no effect.
+    """
 
     description = "Speed reference with exact derivatives up to the third, and a load torque step or square wave"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=100.0, step_size=1e-3)
@@ -44,16 +56,43 @@ class ReferenceGenerator(DriveSlave):
                      getter=lambda i=index: self._signals()[i])
         self.add("M_load", causality="output", unit="N.m", description="Load torque M_load [N.m]", depends_on=(),
                  getter=lambda: reference.load_torque(self.time, self.params()))
+        # Declared last: the value references of the variables above are those of the FMU before it.
+        self.add("profile", reference.ReferenceParameters().profile, causality="parameter", kind=String,
+                 description=_PROFILE)
+        self._profile: tuple[str, profile.CubicProfile] | None = None  # (path, its spline) read at exit
 
     def params(self) -> reference.ReferenceParameters:
         """The parameters as currently set."""
         return self.parameters_as(reference.ReferenceParameters)
 
+    def parameter_problems(self) -> list[str]:
+        """The profile file, read and fitted here (once per exitInitializationMode), if one is set."""
+        self._profile = None
+        if self.profile:
+            try:
+                self._profile = (self.profile, profile.load_profile(self.profile))
+            except profile.ProfileError as exc:
+                return [str(exc)]
+        return []
+
+    def _spline(self) -> profile.CubicProfile | None:
+        # The spline read at exitInitializationMode; before it (outputs read in initialization
+        # mode) the file as it is now: a file that cannot be used makes that read an fmi2Error.
+        path = self.profile
+        if not path:
+            return None
+        loaded = self._profile
+        return loaded[1] if loaded is not None and loaded[0] == path else profile.load_profile(path)
+
     def _signals(self) -> tuple[float, float, float, float]:
         # Once per instant for the four outputs (self.now, inlined: read at every step).
         signals = self._now.get("signals")
         if signals is None:
-            signals = self._now["signals"] = reference.reference_signals(self.time, self.params())
+            if self.profile:
+                signals = profile.profile_signals(self.time, self._spline())
+            else:
+                signals = reference.reference_signals(self.time, self.params())
+            self._now["signals"] = signals
         return signals
 
     def step(self, t: float, h: float) -> None:

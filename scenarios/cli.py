@@ -43,18 +43,20 @@ if TYPE_CHECKING:
 
 
 def parse_value(text: str) -> Any:
-    """A parameter value typed on the command line: true/false, an integer or a float."""
+    """A start value typed on the command line: true/false, an integer, a float, else the text itself.
+
+    Whether it fits the variable (a number for a Real, ...) is checked against the FMU
+    (:mod:`scenarios.validate`), which says what the variable takes.
+    """
     low = text.strip().lower()
     if low in ("true", "false"):
         return low == "true"
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        return float(text)
-    except ValueError:
-        raise ValueError(f"'{text}' is not a number or true/false") from None
+    for number in (int, float):
+        try:
+            return number(text)
+        except ValueError:
+            pass
+    return text
 
 
 def _assigned(text: str, parse: Callable[[str], Any], form: str = "value") -> tuple[str, Any]:

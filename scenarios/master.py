@@ -61,7 +61,7 @@ from .results import RunResult
 
 # FMI type of a variable -> the suffix of fmi2Get*/fmi2Set* and the ctypes element type
 _KINDS = {"Real": ("Real", fmi2Real), "Integer": ("Integer", fmi2Integer), "Enumeration": ("Integer", fmi2Integer),
-          "Boolean": ("Boolean", fmi2Boolean)}
+          "Boolean": ("Boolean", fmi2Boolean), "String": ("String", ctypes.c_char_p)}
 _LOG_LINES = 8  # FMU log lines kept per component for the error messages
 
 
@@ -397,8 +397,8 @@ class Master:
             self._call(comp, "fmi2EnterInitializationMode")
             values = by_comp.get(comp.name, {})
             for batch in backend.batches(comp.name, list(values), setter=True):
-                for j, name in enumerate(batch.names):
-                    batch.buffer[j] = values[name]
+                for j, name in enumerate(batch.names):  # a String (a start value only) as UTF-8 bytes
+                    batch.buffer[j] = values[name].encode() if batch.kind == "String" else values[name]
                 status = batch.call()
                 if status > WARNING:
                     raise self._failure(comp.name, f"setting {list(batch.names)} failed with status {status}")

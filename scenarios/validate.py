@@ -129,10 +129,19 @@ class Checker:
             raise ScenarioError(f"{where}: '{ref}' is {var.type}: give {_EXAMPLE.get(var.type, var.type)}, "
                                 f"not {value!r}")
 
+    def recordable(self, ref: str, where: str) -> Variable:
+        """A variable whose values a run can record: a number or a Boolean."""
+        var = self.variable(ref, where)
+        if var.type == "String":
+            raise ScenarioError(f"{where}: '{ref}' is a String: only numbers and Booleans are recorded")
+        return var
+
     def connection(self, src: str, dst: str, where: str) -> None:
         """An output into an input of the same type."""
         out = self.variable(src, f"{where} (from)", ("output",))
         into = self.variable(dst, f"{where} (to)", ("input",))
+        if "String" in (out.type, into.type):
+            raise ScenarioError(f"{where}: '{src}' -> '{dst}': a String is a start value, not a connection")
         if out.type != into.type:
             raise ScenarioError(f"{where}: '{src}' is {out.type} and '{dst}' is {into.type}: a connection joins "
                                 f"two variables of one type")
@@ -169,7 +178,7 @@ def check_scenario(scenario: Scenario, source: str | None = None, fmu_dir: Path 
         for ref, value in params.items():
             checker.start_value(ref, value, f"{where}: variants.{label}" if label else f"{where}: variants")
     for ref in scenario.record:
-        checker.variable(ref, f"{where}: record")
+        checker.recordable(ref, f"{where}: record")
     for i, phase in enumerate(scenario.phases):
         if not (0.0 <= phase.start < phase.end <= scenario.stop_time + 1e-9):
             raise ScenarioError(f"{where}: phases[{i}] '{phase.label}': {phase.start:g} to {phase.end:g} s is not "
@@ -177,7 +186,7 @@ def check_scenario(scenario: Scenario, source: str | None = None, fmu_dir: Path 
     for ref, value in (overrides or {}).items():
         checker.start_value(ref, value, "--set")
     for ref in record or ():
-        checker.variable(ref, "--record")
+        checker.recordable(ref, "--record")
     for ref, n in (delays or {}).items():
         checker.variable(ref, "--delay", ("input",))
         if not isinstance(n, int) or isinstance(n, bool) or n < 0:

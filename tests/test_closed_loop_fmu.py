@@ -91,8 +91,8 @@ def test_a_member_refusal_is_an_error_with_its_name(fmus):
     with pytest.raises(Exception, match="status 3"):
         inst.set("plant.J1", 1.0)  # a fixed parameter while stepping
     assert [m for m in inst.errors()] == [
-        "instance.abc: setReal: refused c1 = -1.0: c1 must be > 0; kept 0.07",
-        "instance.plant: setReal: J1 is a fixed parameter and cannot change after initialization (in stepping; "
+        "instance.abc: setReal: refused abc.c1 = -1.0: abc.c1 must be > 0; kept 0.07",  # the host's names
+        "instance.plant: setReal: plant.J1 is a fixed parameter and cannot change after initialization (in stepping; "
         "ignored)"]
     inst.fmu.doStep(0.0, 1e-3)  # the values kept: it goes on
     inst.free()

@@ -213,7 +213,7 @@ def test_cli_list_and_errors(fmus):
     out = subprocess.run([*run, "list"], capture_output=True, text=True, check=True).stdout
     assert all(name in out for name in SCENARIOS)
     for args, needle in ((["run", "nope"], "unknown scenario"),
-                         (["run", "paper", "--set", "plant.J1=abc"], "not a number"),
+                         (["run", "paper", "--set", "plant.J1=abc"], "'plant.J1' is Real: give a number, not 'abc'"),
                          (["run", "paper", "--set", "plant.nope=1", "--stop-time", "0.01"], "no variable"),
                          (["run", "paper", "--stop-time", "-1"], "must be a finite number > 0"),
                          (["build", "Nope"], "unknown FMU")):

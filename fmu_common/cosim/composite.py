@@ -32,12 +32,15 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-from pythonfmu import Boolean, Integer, Real
+from pythonfmu import Boolean, Integer, Real, String
 
 from .. import rules
 from ..slave import STATUS_WORD_VR, STEPPING, DriveSlave, Enumeration
 from .engine import Batch, CallFailedError, Engine
 from .schedule import Signal, Wiring, schedule
+
+#: The pythonfmu variable class each setter takes (an Enumeration is an Integer).
+_VARIABLE_TYPES = {"real": Real, "integer": Integer, "boolean": Boolean}
 
 #: The pseudo-member that holds the composite's own inputs (its "outputs" feed the members).
 HOST = "host"
@@ -162,6 +165,7 @@ class CompositeSlave(DriveSlave):
         self._fmi_members: dict[str, DriveSlave] = {}
         for name, cls in self.members.items():
             member = cls(instance_name=f"{self.instance_name}.{name}", resources=self.resources)
+            member.name_prefix = f"{name}."
             member.log_queue = self.log_queue  # their messages reach the host through this FMU's queue
             member._status_word = self._status_word
             self._fmi_members[name] = member
@@ -246,11 +250,15 @@ class CompositeSlave(DriveSlave):
         self._evaluated = True
 
     def _route(self, kind: str, vrs: list[int], values: list[Any]) -> None:
-        """Set the members' parameters through them; the composite's own values (inputs, h) here."""
+        """Set the members' parameters through them; the composite's own values (inputs, h) here.
+
+        A value of the wrong type is this FMU's to refuse, under its name ``member.parameter``.
+        """
         own_vrs, own_values = [], []
         for vr, value in zip(vrs, values, strict=True):
             var = self.vars.get(vr)
-            target = self._fmi_forward.get(var.name) if var is not None else None
+            fits = var is not None and isinstance(var, _VARIABLE_TYPES[kind])
+            target = self._fmi_forward.get(var.name) if fits else None
             if target is None:
                 own_vrs.append(vr)
                 own_values.append(value)
@@ -286,10 +294,26 @@ class CompositeSlave(DriveSlave):
     set_boolean._never_raises = True  # type: ignore[attr-defined]
 
     def set_string(self, vrs: list[int], values: list[str]) -> None:
-        super().set_string(vrs, values)
         if len(vrs) == 1 and vrs[0] == STATUS_WORD_VR:  # the members share the binary's word
+            super().set_string(vrs, values)
             for member in self._fmi_members.values():
                 member._status_word = self._status_word
+            return
+        # A member's String parameter (ref.profile) is set in the member, which checks it; any other
+        # value reference is this FMU's (a wrong type is refused here, under the name member.parameter).
+        own_vrs, own_values = [], []
+        for vr, value in zip(vrs, values, strict=True):
+            var = self.vars.get(vr)
+            target = self._fmi_forward.get(var.name) if isinstance(var, String) else None
+            if target is None:
+                own_vrs.append(vr)
+                own_values.append(value)
+            else:
+                member, member_vr = target
+                member.set_string([member_vr], [value])
+        if own_vrs:
+            super().set_string(own_vrs, own_values)
+        self._evaluated = False
 
     def _rule_problems(self) -> list[str]:
         # The members check their own parameters at their exitInitializationMode; here only the

@@ -44,9 +44,9 @@ from typing import Any
 import numpy as np
 
 from ..catalog import SCENARIOS, Scenario
-from ..paths import FMU_DIR, require
+from ..paths import FMU_DIR, fmu_path, require
 from ..results import RunResult, read_csv, write_csv
-from .ssp import export_ssp
+from .ssp import WORKER_THREADS, export_ssp
 
 NS = 1_000_000_000
 DEFAULT_STEP_NS = 1_000_000  # 1 ms
@@ -143,7 +143,7 @@ def _enumerations(scenario: Scenario, parameters: dict[str, Any], fmu_dir: Path)
     bad = []
     for ref in parameters:
         comp, var = ref.split(".", 1)
-        md = read_model_description(str(Path(fmu_dir) / f"{scenario.components[comp]}.fmu"))
+        md = read_model_description(str(fmu_path(scenario.components[comp], fmu_dir)))
         if any(v.name == var and v.type == "Enumeration" for v in md.modelVariables):
             bad.append(ref)
     return bad
@@ -152,13 +152,14 @@ def _enumerations(scenario: Scenario, parameters: dict[str, Any], fmu_dir: Path)
 def run_libcosim(scenario: Scenario | str, stop_time: float | None = None, step: float = 1e-3,
                  record: list[str] | tuple[str, ...] = DEFAULT_RECORD, parameters: dict[str, Any] | None = None,
                  fmu_dir: Path = FMU_DIR, workdir: Path | None = None, timeout: float = 600.0,
-                 worker_threads: int | None = None) -> RunResult:
+                 worker_threads: int | None = WORKER_THREADS) -> RunResult:
     """Export ``scenario`` (shortened to ``stop_time``) as SSP and run it in libcosim in a child process.
 
     ``parameters`` default to the (shortened) scenario's; ``step`` is rounded to integer
-    nanoseconds; ``worker_threads`` sets the size of libcosim's thread pool (default: one
-    less than the cores; 0 steps the FMUs in the calling thread, the fastest for a single FMU
-    or a container, see INTEROP.md). Raises :class:`LibcosimError` when libcosim refuses, fails or crashes.
+    nanoseconds; ``worker_threads`` sets the size of libcosim's thread pool (default 0: the
+    calling thread steps the FMUs, see :data:`~scenarios.interop.ssp.WORKER_THREADS`; None:
+    libcosim's default pool, one less than the cores). Raises :class:`LibcosimError` when
+    libcosim refuses, fails or crashes.
     """
     require("libcosimpy", "libcosim")
     if isinstance(scenario, str):
@@ -176,8 +177,7 @@ def run_libcosim(scenario: Scenario | str, stop_time: float | None = None, step:
         out = Path(tmp) / "libcosim.csv"
         cmd = [sys.executable, "-m", "scenarios.interop.libcosim", str(ssp),
                "--stop-time", repr(float(scenario.stop_time)), "--step-ns", str(step_ns),
-               "--record", ",".join(record), "--out", str(out),
-               *(["--use-annotation"] if worker_threads is not None else [])]
+               "--record", ",".join(record), "--out", str(out), "--use-annotation"]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=tmp)
         if proc.returncode != 0 or not out.exists():
             tail = "\n".join((proc.stderr or proc.stdout).strip().splitlines()[-15:])

@@ -45,8 +45,14 @@ def _ssv(name: str, values: dict[str, Any], types: dict[str, str]) -> bytes:
     for var, value in sorted(values.items()):
         p = SubElement(params, f"{{{SSV}}}Parameter", name=var)
         kind = _TYPES[types[var]]
-        text = str(bool(value)).lower() if kind == "Boolean" else (repr(float(value)) if kind == "Real"
-                                                                     else str(int(value)))
+        if kind == "Boolean":
+            text = str(bool(value)).lower()
+        elif kind == "Real":
+            text = repr(float(value))
+        elif kind == "String":
+            text = str(value)
+        else:
+            text = str(int(value))
         SubElement(p, f"{{{SSV}}}{kind}", value=text)
     return _xml(root)
 
@@ -59,9 +65,15 @@ def _oms_annotation(parent: Element, **simulation: str) -> Element:
     return SubElement(oms, f"{{{OMS}}}SimulationInformation", **simulation)
 
 
+#: libcosim's worker threads in the exported SSP: none, the calling thread steps every FMU. The
+#: project's FMUs are pythonfmu FMUs: they share one interpreter lock, so a pool can never step
+#: two at once and only adds two hand-overs per FMU and step (INTEROP.md, "libcosim's thread pool").
+WORKER_THREADS = 0
+
+
 def system_structure(scenario: Scenario, parameters: dict[str, Any], stop_time: float,
                      fmu_dir: Path = FMU_DIR, step: float | None = None,
-                     worker_threads: int | None = None) -> tuple[bytes, dict[str, bytes]]:
+                     worker_threads: int | None = WORKER_THREADS) -> tuple[bytes, dict[str, bytes]]:
     """The SSD document and the SSV files (by archive path) of a scenario.
 
     Two tool annotations say how to run it, each ignored by the other tools:
@@ -70,7 +82,8 @@ def system_structure(scenario: Scenario, parameters: dict[str, Any], stop_time: 
       the scenario's): OMSimulator's command line needs it to build the system (without it:
       ``[NewSystem] internal error``);
     * the DefaultExperiment carries libcosim's fixed-step algorithm with the same base step,
-      and ``worker_threads`` (libcosim's default: one less than the cores) when given.
+      and ``worker_threads`` (:data:`WORKER_THREADS`; None: libcosim's default, one less than
+      the cores).
     """
     mds = {c: read_model_description(str(fmu_path(m, fmu_dir))) for c, m in scenario.components.items()}
     used: dict[str, set[str]] = defaultdict(set)
@@ -121,7 +134,7 @@ def system_structure(scenario: Scenario, parameters: dict[str, Any], stop_time: 
 
 def export_ssp(scenario: Scenario, path: Path, parameters: dict[str, Any] | None = None,
                stop_time: float | None = None, fmu_dir: Path = FMU_DIR, step: float | None = None,
-               worker_threads: int | None = None) -> Path:
+               worker_threads: int | None = WORKER_THREADS) -> Path:
     """Write ``scenario`` (one variant's ``parameters``) as an ``.ssp`` archive at ``path``."""
     params = scenario.variant_parameters() if parameters is None else parameters
     ssd, ssvs = system_structure(scenario, params, stop_time or scenario.stop_time, fmu_dir, step, worker_threads)
