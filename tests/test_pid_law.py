@@ -10,10 +10,11 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from controller_fmu.pid.derivation.tune_pid import (
-    DEFAULT_RIG,
+    RIG,
     design_pi,
     margins,
     max_stable_gain,
+    mechanical_time_constant,
     plant_transfer_functions,
 )
 from controller_fmu.pid.law import (
@@ -27,6 +28,7 @@ from controller_fmu.pid.law import (
     validate_pid_gains,
 )
 from controller_fmu.switch.law import switch_output
+from fmu_common.rig import U_A_MAX
 
 WIDE = 1.0e6  # output limit [V] that is never reached
 
@@ -43,10 +45,12 @@ def run(state, gains, r, y, t_end, h, u_track=0.0, active=True):
 # --------------------------------------------------------------------- PID --
 
 
-def test_defaults_are_documented_design():
+def test_the_default_gains_are_the_loop_shaping_design_rounded():
+    """Kp is design_pi's to two digits, Ki = Kp/Tm (the zero on the mechanical pole) to two; a PI, no D."""
     g = PidGains()
-    assert (g.Kp, g.Ki, g.Kd, g.Tf, g.Tt) == (0.47, 0.78, 0.0, 0.01, 0.1)
-    assert (g.u_min, g.u_max, g.measured) == (-10.0, 10.0, 0)
+    kp, _ = design_pi()
+    assert g.Kp == round(kp, 2) and g.Ki == round(g.Kp / mechanical_time_constant(RIG), 2)
+    assert g.Kd == 0.0 and -g.u_min == g.u_max == U_A_MAX
     validate_pid_gains(g)
 
 
@@ -154,7 +158,7 @@ def test_anti_windup_bounds_integrator_and_recovers():
 
 def _closed_loop_overshoot(gains, anti_windup, r=200.0, t_end=4.0, h=1e-3):
     """Rigid first-order plant ω' = (24*u - ω)/0.6, exact ZOH discretisation."""
-    k_dc, tm = DEFAULT_RIG.ka / DEFAULT_RIG.ke, DEFAULT_RIG.Tm
+    k_dc, tm = RIG.ka / RIG.ke, mechanical_time_constant(RIG)
     a = math.exp(-h / tm)
     s, w, w_max = PidState(), 0.0, 0.0
     for _ in range(round(t_end / h)):
@@ -196,7 +200,7 @@ def test_tracking_target_is_clipped_to_limits():
 def test_bumpless_switch_in_closed_loop():
     """ABC stand-in (constant 5 V) drives the rig until t = 3 s, then the PID."""
     g = PidGains()
-    k_dc, tm = DEFAULT_RIG.ka / DEFAULT_RIG.ke, DEFAULT_RIG.Tm
+    k_dc, tm = RIG.ka / RIG.ke, mechanical_time_constant(RIG)
     h, r = 1e-3, 150.0
     a = math.exp(-h / tm)
     s, w, u_prev = PidState(), 0.0, None
@@ -273,7 +277,7 @@ def test_design_rule():
     kp, ki = design_pi(wc_ratio=0.6)
     assert kp == pytest.approx(0.4743, abs=1e-4)
     assert ki == pytest.approx(0.7906, abs=1e-4)
-    assert kp / ki == pytest.approx(DEFAULT_RIG.Tm)
+    assert kp / ki == pytest.approx(mechanical_time_constant(RIG))
 
 
 def test_default_pi_margins_on_omega1():

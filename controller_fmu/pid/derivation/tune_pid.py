@@ -45,83 +45,46 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controller_fmu.pid.law import PidGains
 from plant_fmu.physics import DriveParameters
 
-_RIG = DriveParameters()
+#: The project's rig: the plant's one table of defaults.
+RIG = DriveParameters()
 
 
-@dataclass(frozen=True)
-class RigParams:
-    """Default rig parameters (paper eq. 1).
-
-    Attributes
-    ----------
-    J1, J2 : float
-        Motor and load inertia [kg·m²].
-    C : float
-        Shaft stiffness [N·m/rad].
-    delta : float
-        Backlash half gap [rad] (not used by the linear model).
-    alpha : float
-        Coulomb friction level [N·m] (neglected in the linear model).
-    km : float
-        Torque constant [N·m/A].
-    ke : float
-        Back-EMF constant [V·s/rad].
-    R : float
-        Armature resistance [Ω].
-    ka : float
-        Amplifier gain [V/V].
-    """
-
-    # the project's rig, from the plant's one table of defaults
-    J1: float = _RIG.J1
-    J2: float = _RIG.J2
-    C: float = _RIG.C
-    delta: float = _RIG.delta
-    alpha: float = _RIG.alpha
-    km: float = _RIG.km
-    ke: float = _RIG.ke
-    R: float = _RIG.R
-    ka: float = _RIG.ka
-
-    @property
-    def b(self) -> float:
-        """Input gain km*ka/R [N·m/V]."""
-        return self.km * self.ka / self.R
-
-    @property
-    def d(self) -> float:
-        """Electrical damping km*ke/R [N·m·s/rad]."""
-        return self.km * self.ke / self.R
-
-    @property
-    def Tm(self) -> float:
-        """Rigid-body mechanical time constant (J1 + J2)/d [s]."""
-        return (self.J1 + self.J2) / self.d
-
-    @property
-    def w_antires(self) -> float:
-        """Anti-resonance sqrt(C/J2) of ω1/u_a [rad/s]."""
-        return math.sqrt(self.C / self.J2)
-
-    @property
-    def w_res_undamped(self) -> float:
-        """Undamped resonance sqrt(C*(J1 + J2)/(J1*J2)) [rad/s]."""
-        return math.sqrt(self.C * (self.J1 + self.J2) / (self.J1 * self.J2))
+def input_gain(p: DriveParameters) -> float:
+    """b = km*ka/R [N·m/V]: the motor torque per volt of command."""
+    return p.km * p.ka / p.R
 
 
-DEFAULT_RIG = RigParams()
+def electrical_damping(p: DriveParameters) -> float:
+    """d = km*ke/R [N·m·s/rad]: the back-EMF's damping of ω1."""
+    return p.km * p.ke / p.R
+
+
+def mechanical_time_constant(p: DriveParameters) -> float:
+    """Tm = (J1 + J2)/d [s]: the rigid body's time constant."""
+    return (p.J1 + p.J2) / electrical_damping(p)
+
+
+def antiresonance(p: DriveParameters) -> float:
+    """sqrt(C/J2) [rad/s]: the anti-resonance of ω1/u_a."""
+    return math.sqrt(p.C / p.J2)
+
+
+def undamped_resonance(p: DriveParameters) -> float:
+    """sqrt(C*(J1 + J2)/(J1*J2)) [rad/s]."""
+    return math.sqrt(p.C * (p.J1 + p.J2) / (p.J1 * p.J2))
 
 
 def plant_transfer_functions(
-    params: RigParams = DEFAULT_RIG, contact: bool = True
+    params: DriveParameters = RIG, contact: bool = True
 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Return the linear plant transfer functions u_a -> ω1 and u_a -> ω2.
 
     Parameters
     ----------
-    params : RigParams
+    params : DriveParameters
         Rig parameters.
     contact : bool
         True: backlash closed (two-mass model).  False: inside the gap, the
@@ -135,23 +98,23 @@ def plant_transfer_functions(
     """
     p = params
     if not contact:
-        den = np.array([p.J1, p.d])
-        return {"omega1": (np.array([p.b]), den), "omega2": (np.array([0.0]), den)}
-    den = np.array([p.J1 * p.J2, p.d * p.J2, p.C * (p.J1 + p.J2), p.d * p.C])
+        den = np.array([p.J1, electrical_damping(p)])
+        return {"omega1": (np.array([input_gain(p)]), den), "omega2": (np.array([0.0]), den)}
+    den = np.array([p.J1 * p.J2, electrical_damping(p) * p.J2, p.C * (p.J1 + p.J2), electrical_damping(p) * p.C])
     return {
-        "omega1": (p.b * np.array([p.J2, 0.0, p.C]), den),
-        "omega2": (np.array([p.b * p.C]), den),
+        "omega1": (input_gain(p) * np.array([p.J2, 0.0, p.C]), den),
+        "omega2": (np.array([input_gain(p) * p.C]), den),
     }
 
 
 def design_pi(
-    params: RigParams = DEFAULT_RIG, wc_ratio: float = 0.6
+    params: DriveParameters = RIG, wc_ratio: float = 0.6
 ) -> tuple[float, float]:
     """Return (Kp [V·s/rad], Ki [V/rad]) from the pole-cancellation rule.
 
     Parameters
     ----------
-    params : RigParams
+    params : DriveParameters
         Rig parameters.
     wc_ratio : float
         Rigid-body crossover as a fraction of the anti-resonance sqrt(C/J2).
@@ -162,8 +125,8 @@ def design_pi(
         Unrounded (Kp, Ki).
     """
     p = params
-    kp = wc_ratio * p.w_antires * (p.J1 + p.J2) / p.b
-    return kp, kp / p.Tm
+    kp = wc_ratio * antiresonance(p) * (p.J1 + p.J2) / input_gain(p)
+    return kp, kp / mechanical_time_constant(p)
 
 
 def _pade(delay: float, order: int = 3) -> tuple[np.ndarray, np.ndarray]:
@@ -241,7 +204,7 @@ def margins(
     Kd: float = 0.0,
     Tf: float = 0.01,
     output: str = "omega1",
-    params: RigParams = DEFAULT_RIG,
+    params: DriveParameters = RIG,
     contact: bool = True,
     delay: float = 0.0,
     w_range: tuple[float, float] = (1e-3, 1e5),
@@ -261,7 +224,7 @@ def margins(
         Derivative filter time constant [s] (ignored when Kd == 0).
     output : str
         Fed-back speed, ``"omega1"`` (motor) or ``"omega2"`` (load).
-    params : RigParams
+    params : DriveParameters
         Rig parameters.
     contact : bool
         Backlash closed (True) or motor inside the gap (False).
@@ -381,7 +344,7 @@ def margins(
 
 
 def max_stable_gain(
-    output: str = "omega2", params: RigParams = DEFAULT_RIG, kp_max: float = 10.0
+    output: str = "omega2", params: DriveParameters = RIG, kp_max: float = 10.0
 ) -> float:
     """Return the largest Kp [V·s/rad] (with Ki = Kp/Tm) keeping the loop stable.
 
@@ -389,7 +352,7 @@ def max_stable_gain(
     ----------
     output : str
         ``"omega1"`` or ``"omega2"``.
-    params : RigParams
+    params : DriveParameters
         Rig parameters.
     kp_max : float
         Search limit [V·s/rad]; returned if the loop is stable up to it.
@@ -403,7 +366,7 @@ def max_stable_gain(
     num_p, den_p = plant_transfer_functions(params)[output]
 
     def stable(kp: float) -> bool:
-        num_l = np.polymul([kp, kp / params.Tm], num_p)
+        num_l = np.polymul([kp, kp / mechanical_time_constant(params)], num_p)
         char = np.polyadd(np.polymul([1.0, 0.0], den_p), num_l)
         return bool(np.all(np.real(np.roots(char)) < 0.0))
 
@@ -428,18 +391,19 @@ def _row(label: str, m: Margins) -> str:
 
 def main() -> None:
     """Print the plant facts, the design and the margins tables."""
-    p = DEFAULT_RIG
+    p = RIG
     num1, den = plant_transfer_functions(p)["omega1"]
     print("Linearised two-mass plant (backlash closed, friction neglected)")
-    print(f"  b = km*ka/R = {p.b:.4g} N·m/V, d = km*ke/R = {p.d:.4g} N·m·s/rad")
-    print(f"  DC gain ka/ke = {p.ka / p.ke:.4g} rad/s/V, Tm = {p.Tm:.4g} s")
-    print(f"  anti-resonance sqrt(C/J2) = {p.w_antires:.4f} rad/s")
-    print(f"  undamped resonance = {p.w_res_undamped:.4f} rad/s")
+    print(f"  b = km*ka/R = {input_gain(p):.4g} N·m/V, d = km*ke/R = {electrical_damping(p):.4g} N·m·s/rad")
+    print(f"  DC gain ka/ke = {p.ka / p.ke:.4g} rad/s/V, Tm = {mechanical_time_constant(p):.4g} s")
+    print(f"  anti-resonance sqrt(C/J2) = {antiresonance(p):.4f} rad/s")
+    print(f"  undamped resonance = {undamped_resonance(p):.4f} rad/s")
     print(f"  poles  = {np.array2string(np.roots(den), precision=4)}")
     print(f"  zeros(ω1) = {np.array2string(np.roots(num1), precision=4)}")
 
     kp_raw, ki_raw = design_pi(p)
-    kp, ki = 0.47, 0.78
+    defaults = PidGains()
+    kp, ki = defaults.Kp, defaults.Ki
     print(
         f"\nDesign (wc_ratio 0.6): Kp = {kp_raw:.4f}, Ki = {ki_raw:.4f} "
         f"-> rounded defaults Kp = {kp}, Ki = {ki}"
