@@ -40,7 +40,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from scenarios import build  # noqa: E402
-from scenarios.interop.libcosim import DEFAULT_RECORD, run_libcosim, to_ns  # noqa: E402
+from scenarios.interop.libcosim import recordable, run_libcosim, to_ns  # noqa: E402
 from scenarios.paths import FMU_DIR  # noqa: E402
 from tests import c_host  # noqa: E402
 
@@ -149,7 +149,8 @@ def libcosim_mmaps(fmu_dir: Path, stop: float) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         ssp = export_ssp(scenario, Path(tmp) / "paper.ssp", fmu_dir=fmu_dir, step=1e-3)
         cmd = [sys.executable, "-m", "scenarios.interop.libcosim", str(ssp), "--stop-time", repr(float(stop)),
-               "--step-ns", str(to_ns(1e-3)), "--record", ",".join(DEFAULT_RECORD), "--out", str(Path(tmp) / "o.csv")]
+               "--step-ns", str(to_ns(1e-3)), "--record", ",".join(recordable(scenario, fmu_dir)),
+               "--out", str(Path(tmp) / "o.csv")]
         return _strace_counts(cmd, dict(os.environ), Path(tmp))
 
 

@@ -5,8 +5,9 @@ FMUs: ``python -m scenarios build``). Prints figures, asserts nothing; the targe
 
 For each stop time T, the command ``python -m scenarios run paper --stop-time T --no-plot`` in a child
 process, every signal of the scenario recorded at every step and streamed to its CSV: its peak RSS
-(``getrusage(RUSAGE_CHILDREN).ru_maxrss``, as GNU ``time -v`` reports it), its wall time per
-simulated step, and the CSV's size. Then the same run of ``--interval-run`` seconds with
+(``getrusage(RUSAGE_CHILDREN).ru_maxrss``, as GNU ``time -v`` reports it), its CPU and wall
+time per simulated step (start-up included; on a shared machine the CPU time is the steadier), and
+the CSV's size. Then the same run of ``--interval-run`` seconds with
 ``--output-interval 0.01``: its CSV against the full one, and whether the metrics are the same.
 
 Targets (issue "Long runs"): peak RSS <= 200 MB at 1000 s and flat from 100 s to 3600 s; no more
@@ -26,15 +27,16 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 _CHILD = ("import resource, subprocess, sys, time; t = time.perf_counter(); "
           "subprocess.run(sys.argv[1:], check=True, stdout=subprocess.DEVNULL); "
-          "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, time.perf_counter() - t)")
+          "r = resource.getrusage(resource.RUSAGE_CHILDREN); "
+          "print(r.ru_maxrss, r.ru_utime + r.ru_stime, time.perf_counter() - t)")
 
 
-def run(stop_time: float, out: Path, *extra: str) -> tuple[float, float]:
-    """Peak RSS [MB] and wall time [s] of one ``run paper`` in a child process."""
+def run(stop_time: float, out: Path, *extra: str) -> tuple[float, float, float]:
+    """Peak RSS [MB], CPU time and wall time [s] of one ``run paper`` in a child process."""
     cmd = [sys.executable, "-c", _CHILD, sys.executable, "-m", "scenarios", "run", "paper", "--stop-time",
            f"{stop_time:g}", "--no-plot", "--no-progress", "--out", str(out), *extra]
-    rss_kb, wall = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT).stdout.split()
-    return int(rss_kb) / 1024, float(wall)
+    rss_kb, cpu, wall = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT).stdout.split()
+    return int(rss_kb) / 1024, float(cpu), float(wall)
 
 
 def metrics(out: Path) -> list:
@@ -48,20 +50,21 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         print("python -m scenarios run paper --stop-time T --no-plot (every signal, every step, streamed to CSV)")
-        print(f"  {'T [s]':>7} {'peak RSS [MB]':>14} {'us/step':>8} {'CSV [MB]':>9}")
+        print(f"  {'T [s]':>7} {'peak RSS [MB]':>14} {'CPU us/step':>12} {'wall us/step':>13} {'CSV [MB]':>9}")
         full = {}
         for T in args.stop_times:
             out = Path(tmp) / f"T{T:g}"
-            rss, wall = run(T, out)
+            rss, cpu, wall = run(T, out)
             size = (out / "paper.csv").stat().st_size / 1e6
             full[T] = out
-            print(f"  {T:7g} {rss:14.1f} {1e6 * wall / round(T / 1e-3):8.1f} {size:9.1f}")
+            steps = round(T / 1e-3)
+            print(f"  {T:7g} {rss:14.1f} {1e6 * cpu / steps:12.1f} {1e6 * wall / steps:13.1f} {size:9.1f}")
         T = args.interval_run
         if T not in full:
             full[T] = Path(tmp) / f"T{T:g}"
             run(T, full[T])
         thin = Path(tmp) / f"T{T:g}-dt"
-        rss, wall = run(T, thin, "--output-interval", "0.01")
+        rss, _, _ = run(T, thin, "--output-interval", "0.01")
         ratio = (thin / "paper.csv").stat().st_size / (full[T] / "paper.csv").stat().st_size
         same = metrics(thin) == metrics(full[T])
         print(f"--output-interval 0.01 at {T:g} s: CSV {ratio:.3f} of the full one, peak RSS {rss:.1f} MB, "

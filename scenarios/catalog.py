@@ -46,6 +46,12 @@ CONNECTIONS: tuple[tuple[str, str], ...] = (
     ("ref.M_load", "plant.M_load"),
 )
 
+#: The signals the reports read: the metrics (:mod:`scenarios.report.metrics`), the figures.
+SPEED, REFERENCE, COMMAND = "plant.omega2", "ref.y_d", "switch.u"
+ESTIMATES = ("abc.theta1_hat", "abc.theta2_hat")
+OBSERVED_SPEED = "observer.omega2"
+MOTOR_SPEED, LOAD_POSITION = "plant.omega1", "plant.q2"
+
 RECORD: tuple[str, ...] = (
     "plant.omega1", "plant.omega2", "plant.q1", "plant.q2", "plant.x2", "plant.Ts", "plant.stick",
     "ref.y_d", "ref.M_load", "switch.u", "switch.active", "pid.u", "abc.u_a",
@@ -198,11 +204,15 @@ def encoders(cpr: int) -> dict[str, Any]:
 OBSERVED_TWIST: dict[str, Any] = {"observer.twist_tau": 1.0, "abc.twist_trim_time": 0.3}
 
 
+#: The rig's encoders [lines per revolution], the first the bars'.
+RIG_LINES = (4096, 1024)
+
+
 def _rig_variants() -> tuple[tuple[str, dict[str, Any]], ...]:
     variants = []
     for name, ref in (("paper", PAPER_REFERENCE), ("tracking", TRACKING_REFERENCE)):
         variants.append((f"{name}-exact", dict(ref)))
-        variants += [(f"{name}-{cpr}", {**ref, **encoders(cpr), **OBSERVED_TWIST}) for cpr in (4096, 1024)]
+        variants += [(f"{name}-{cpr}", {**ref, **encoders(cpr), **OBSERVED_TWIST}) for cpr in RIG_LINES]
     return tuple(variants)
 
 
@@ -211,7 +221,7 @@ HOLDS_THE_BAND = ("ABC.settling_time <= 0", "ABC.saturated <= 0")
 #: Share of saturated samples a criterion allows [%].
 SATURATED_PERCENT = 1.0
 #: Encoder lines of the rig's bars.
-BAR_CPR = 4096
+BAR_CPR = RIG_LINES[0]
 #: The rig's bars (issue 13), at BAR_CPR lines: (1) after the switch, ω2's p-p at constant speed is
 #: no larger under the backstepping than under the PID; (2) its RMS error on tracking is at most
 #: twice that on the exact state; (3) fewer than 1 % of its samples are saturated.

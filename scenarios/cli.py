@@ -247,17 +247,17 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _libcosim(args: argparse.Namespace) -> int:
-    from .interop.libcosim import DEFAULT_RECORD, run_libcosim
+    from .interop.libcosim import recordable, run_libcosim
     from .results import write_csv
     from .run import RunSettings, prepare
 
     scenario, source = _one(args)
     label = args.variant if args.variant is not None else scenario.labels[0]
-    record = tuple(args.record) if args.record else DEFAULT_RECORD
     settings = RunSettings(stop_time=args.stop_time, step=args.step, overrides=dict(args.set), engine="libcosim",
-                           variants=(label,), record=record)
+                           variants=(label,), record=tuple(args.record) if args.record else None)
     scenario, _ = prepare(scenario, settings, source)
     one = scenario.variant(label)
+    record = settings.record or recordable(one)
     result = run_libcosim(one, step=scenario.step, record=record,
                           parameters=one.variant_parameters(label, one.applicable(settings.overrides)))
     write_csv(args.out, result)

@@ -20,6 +20,7 @@ from .catalog import Scenario
 from .criteria import CriterionError
 from .criteria import parse as parse_criterion
 from .paths import FMU_DIR, fmu_path
+from .recording import STEP_TOLERANCE
 
 
 class ScenarioError(ValueError):
@@ -180,7 +181,7 @@ def check_scenario(scenario: Scenario, source: str | None = None, fmu_dir: Path 
     for ref in scenario.record:
         checker.recordable(ref, f"{where}: record")
     for i, phase in enumerate(scenario.phases):
-        if not (0.0 <= phase.start < phase.end <= scenario.stop_time + 1e-9):
+        if not (0.0 <= phase.start < phase.end <= scenario.stop_time * (1 + STEP_TOLERANCE)):
             raise ScenarioError(f"{where}: phases[{i}] '{phase.label}': {phase.start:g} to {phase.end:g} s is not "
                                 f"a window 0 <= start < end <= stop_time ({scenario.stop_time:g} s)")
     for ref, value in (overrides or {}).items():

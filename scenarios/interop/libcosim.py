@@ -49,11 +49,15 @@ from ..results import RunResult, read_csv, write_csv
 from .ssp import WORKER_THREADS, export_ssp
 
 NS = 1_000_000_000
-DEFAULT_STEP_NS = 1_000_000  # 1 ms
 #: The signals compared with the master by default (Real and Integer outputs only).
-DEFAULT_RECORD = ("plant.omega1", "plant.omega2", "plant.q1", "plant.q2", "plant.x2", "plant.Ts", "ref.y_d",
-                  "ref.M_load", "switch.u", "switch.active", "pid.u", "abc.u_a", "abc.theta1_hat",
-                  "abc.theta2_hat", "abc.z1", "abc.z2", "abc.z3", "abc.V")
+
+
+def recordable(scenario: Scenario, fmu_dir: Path = FMU_DIR) -> tuple[str, ...]:
+    """The scenario's recorded signals that libcosim can record: its Real and Integer ones."""
+    from ..validate import variables_of
+
+    kinds = {c: variables_of(m, fmu_dir) for c, m in scenario.components.items()}
+    return tuple(r for r in scenario.record if kinds[r.split(".", 1)[0]][r.split(".", 1)[1]].type != "Boolean")
 
 
 class LibcosimError(RuntimeError):
@@ -66,8 +70,8 @@ def to_ns(seconds: float) -> int:
 
 
 # ---------------------------------------------------------------------------------------- in process
-def run_ssp(ssp: Path, stop_time: float, step_ns: int = DEFAULT_STEP_NS,
-            record: list[str] | tuple[str, ...] = DEFAULT_RECORD, use_annotation: bool = False) -> RunResult:
+def run_ssp(ssp: Path, stop_time: float, step_ns: int, record: list[str] | tuple[str, ...],
+            use_annotation: bool = False) -> RunResult:
     """Run an ``.ssp`` archive in libcosim *in this process* and return the recorded signals.
 
     Times are ``k * step_ns / 1e9``.
@@ -150,12 +154,13 @@ def _enumerations(scenario: Scenario, parameters: dict[str, Any], fmu_dir: Path)
 
 
 def run_libcosim(scenario: Scenario | str, stop_time: float | None = None, step: float = 1e-3,
-                 record: list[str] | tuple[str, ...] = DEFAULT_RECORD, parameters: dict[str, Any] | None = None,
+                 record: list[str] | tuple[str, ...] | None = None, parameters: dict[str, Any] | None = None,
                  fmu_dir: Path = FMU_DIR, workdir: Path | None = None, timeout: float = 600.0,
                  worker_threads: int | None = WORKER_THREADS) -> RunResult:
     """Export ``scenario`` (shortened to ``stop_time``) as SSP and run it in libcosim in a child process.
 
-    ``parameters`` default to the (shortened) scenario's; ``step`` is rounded to integer
+    ``record`` defaults to :func:`recordable`; ``parameters`` to the (shortened) scenario's;
+    ``step`` is rounded to integer
     nanoseconds; ``worker_threads`` sets the size of libcosim's thread pool (default 0: the
     calling thread steps the FMUs, see :data:`~scenarios.interop.ssp.WORKER_THREADS`; None:
     libcosim's default pool, one less than the cores). Raises :class:`LibcosimError` when
@@ -167,6 +172,7 @@ def run_libcosim(scenario: Scenario | str, stop_time: float | None = None, step:
     if stop_time is not None:
         scenario = scenario.shortened(stop_time)
     params = dict(scenario.variant_parameters() if parameters is None else parameters)
+    record = recordable(scenario, fmu_dir) if record is None else record
     enums = _enumerations(scenario, params, fmu_dir)
     if enums:
         raise LibcosimError(f"libcosim ignores FMI 2.0 Enumeration variables; cannot set {', '.join(enums)}")

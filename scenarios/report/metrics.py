@@ -22,7 +22,7 @@ import numpy as np
 
 from fmu_common import rig
 
-from ..catalog import Phase
+from ..catalog import COMMAND, ESTIMATES, OBSERVED_SPEED, REFERENCE, SPEED, Phase
 
 #: Window at the end of each phase for the steady-state figures [s] (clipped at the phase's start).
 WINDOW = 10.0
@@ -32,12 +32,9 @@ BAND = 0.01
 SETTLE = 1.0
 _EDGE = 1e-12  # s: a sample this close to a phase's edge is in the phase
 
-#: The signals the metrics read: speed and reference are needed; a figure whose other signal the
-#: scenario does not have (``max_abs_u`` and ``saturated`` the command, ``theta*_hat`` the
-#: estimates, ``floor`` the observer's speed) is ``nan``.
-SPEED, REFERENCE, COMMAND = "plant.omega2", "ref.y_d", "switch.u"
-ESTIMATES = ("abc.theta1_hat", "abc.theta2_hat")
-OBSERVED_SPEED = "observer.omega2"
+#: The signals the metrics read (the catalog's): speed and reference are needed; a figure whose
+#: other signal the scenario does not have (``max_abs_u`` and ``saturated`` the command,
+#: ``theta*_hat`` the estimates, ``floor`` the observer's speed) is ``nan``.
 READ = (SPEED, REFERENCE, COMMAND, *ESTIMATES, OBSERVED_SPEED)
 
 
@@ -180,7 +177,7 @@ class PhaseAccumulator:
     def result(self, t_end: float) -> PhaseMetrics:
         """The metrics, for a run whose last sample is at ``t_end``."""
         p = self.phase
-        if not self.usable or self.count < 2 or t_end < p.end - 1e-9:
+        if not self.usable or self.count < 2 or t_end < p.end - _EDGE:
             return PhaseMetrics(p.label, **UNDEFINED)
         band = BAND * max(self.max_yd, 1e-12)
         values, nexts = list(self.outside_e), list(self.outside_next)

@@ -6,21 +6,21 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from ..catalog import Scenario
+from ..catalog import COMMAND, ESTIMATES, LOAD_POSITION, MOTOR_SPEED, REFERENCE, SPEED, Scenario
 from ..results import RunResult
 
 PANELS = (
-    ("plant.omega1", "motor speed ω1 [rad/s]", "Motor speed (paper Fig. 3c)"),
-    ("plant.q2", "load position q2 [rad]", "Load position (paper Fig. 3d)"),
-    ("plant.omega2", "load speed ω2 [rad/s]", "Load speed and reference"),
-    ("switch.u", "command u_a [V]", "Applied command"),
-    ("abc.theta1_hat", "θ̂1 [rad]", "Backlash estimate θ̂1 (true: δ)"),
-    ("abc.theta2_hat", "θ̂2 [rad/s²]", "Friction estimate θ̂2 (true: α/J2)"),
+    (MOTOR_SPEED, "motor speed ω1 [rad/s]", "Motor speed (paper Fig. 3c)"),
+    (LOAD_POSITION, "load position q2 [rad]", "Load position (paper Fig. 3d)"),
+    (SPEED, "load speed ω2 [rad/s]", "Load speed and reference"),
+    (COMMAND, "command u_a [V]", "Applied command"),
+    (ESTIMATES[0], "θ̂1 [rad]", "Backlash estimate θ̂1 (true: δ)"),
+    (ESTIMATES[1], "θ̂2 [rad/s²]", "Friction estimate θ̂2 (true: α/J2)"),
 )
 #: The signals each kind of report draws (``Scenario.report``): what a run keeps for its figure.
 PLOTTED: dict[str, tuple[str, ...]] = {
-    "": (*(signal for signal, _, _ in PANELS), "ref.y_d"),
-    "rig": ("plant.omega2", "ref.y_d", "switch.u"),
+    "": (*(signal for signal, _, _ in PANELS), REFERENCE),
+    "rig": (SPEED, REFERENCE, COMMAND),
 }
 
 
@@ -48,10 +48,10 @@ def plot_run(scenario: Scenario, results: dict[str, RunResult], path: Path,
                 continue
             name = label or scenario.name
             ax.plot(res.time, res.data[signal], lw=1.0, label=name)
-            if signal == "plant.omega2" and "ref.y_d" in res.data:
-                ax.plot(res.time, res.data["ref.y_d"], "k--", lw=0.8, label=f"y_d ({name})" if label else "y_d")
-            if truths and signal in ("abc.theta1_hat", "abc.theta2_hat"):
-                value = truths[label][0 if signal == "abc.theta1_hat" else 1]
+            if signal == SPEED and REFERENCE in res.data:
+                ax.plot(res.time, res.data[REFERENCE], "k--", lw=0.8, label=f"y_d ({name})" if label else "y_d")
+            if truths and signal in ESTIMATES:
+                value = truths[label][ESTIMATES.index(signal)]
                 ax.axhline(value, color=ax.lines[-1].get_color(), ls=":", lw=0.8, label=f"true ({name})")
         if not ax.lines:
             ax.text(0.5, 0.5, f"{signal}: not in this scenario", ha="center", va="center", transform=ax.transAxes)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..catalog import BAR_CPR, Phase, Scenario
+from ..catalog import BAR_CPR, COMMAND, REFERENCE, RIG_LINES, SPEED, Phase, Scenario
 from ..results import RunResult
 from .metrics import WINDOW, PhaseMetrics
 from .plots import save_figure
@@ -37,7 +37,7 @@ def floor_lines(metrics: dict[str, dict[str, PhaseMetrics]], cpr: int = BAR_CPR)
 
 
 # ---------------------------------------------------------------------------------------- figure
-_STYLE = {"exact": ("k", 1.2), "4096": ("tab:blue", 0.8), "1024": ("tab:orange", 0.8)}
+_STYLE = {"exact": ("k", 1.2), **{str(n): (c, 0.8) for n, c in zip(RIG_LINES, ("tab:blue", "tab:orange"), strict=True)}}
 
 
 def plot_rig(scenario: Scenario, results: dict[str, RunResult], path: Path) -> Path:
@@ -52,7 +52,7 @@ def plot_rig(scenario: Scenario, results: dict[str, RunResult], path: Path) -> P
         for sensors, res in sorted(runs.items(), key=lambda kv: list(_STYLE).index(kv[0]) if kv[0] in _STYLE else 9):
             color, lw = _STYLE.get(sensors, (None, 0.8))
             label = "exact state" if sensors == "exact" else f"{sensors} lines"
-            t, err = res.time, res.data["plant.omega2"] - res.data["ref.y_d"]
+            t, err = res.time, res.data[SPEED] - res.data[REFERENCE]
             if ref == "paper":  # constant speed: the error over its orders of magnitude
                 ax_all.semilogy(t, np.maximum(np.abs(err), 1e-13), color=color, lw=lw, label=label)
             else:
@@ -61,7 +61,7 @@ def plot_rig(scenario: Scenario, results: dict[str, RunResult], path: Path) -> P
                 window = _window(t, phase)
                 deviation = err[window] - (np.mean(err[window]) if ref == "paper" else 0.0)
                 ax.plot(t[window], deviation, color=color, lw=lw, label=label)
-            ax_u.plot(t, res.data["switch.u"], color=color, lw=lw, label=label)
+            ax_u.plot(t, res.data[COMMAND], color=color, lw=lw, label=label)
         ax_all.set_title(f"{ref}: load speed error {'|ω2 − y_d|' if ref == 'paper' else 'ω2 − y_d'}", fontsize=10)
         what = "ω2 about its mean (the p-p window)" if ref == "paper" else "ω2 − y_d"
         ax_pid.set_title(f"{ref}: the PID's last seconds (its Fig. 3 phase), {what}", fontsize=10)
@@ -93,6 +93,6 @@ def _window_values(runs: dict[str, RunResult], scenario: Scenario, index: int) -
     values = []
     for res in runs.values():
         window = _window(res.time, phase)
-        e = res.data["plant.omega2"][window] - res.data["ref.y_d"][window]
+        e = res.data[SPEED][window] - res.data[REFERENCE][window]
         values.append(e - np.mean(e) if e.size else np.zeros(1))
     return np.concatenate(values) if values else np.zeros(1)
