@@ -34,6 +34,20 @@ def test_closed_loop_fmu_is_the_master_gauss_seidel_bit_for_bit(fmus, paper):
         np.testing.assert_array_equal(res[name].astype(float), master.data[name], err_msg=name)
 
 
+def test_a_host_that_reads_no_output_steps_the_same_loop(fmus, paper):
+    """The outputs are read when asked: a host that reads none until the end gets the master's end values."""
+    scenario, master = paper
+    inst = Instance(fmus["ClosedLoop"])
+    inst.init({"switch.t_switch": scenario.parameters["switch.t_switch"]})
+    for k in range(len(master.time) - 1):
+        inst.fmu.doStep(k * 1e-3, 1e-3)
+    real = {v.name for v in read_model_description(str(fmus["ClosedLoop"])).modelVariables if v.type == "Real"}
+    names = [n for n in master.data if n in real]
+    got = inst.get(*names)
+    inst.free()
+    assert got == [master.data[n][-1] for n in names]
+
+
 def test_without_its_reference_fed_the_same_reference_it_is_the_same_loop(fmus, paper):
     """ClosedLoopExternalReference with y_d and its derivatives set by the host at each point."""
     scenario, _ = paper

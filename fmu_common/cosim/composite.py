@@ -192,8 +192,10 @@ class CompositeSlave(DriveSlave):
         feed[HOST] = initial[HOST] = {name: frozenset() for name in self.inputs}
         self._fmi_wiring = Wiring((HOST, *self._fmi_members), feed,
                                   tuple((_split(s), _split(d)) for s, d in self.connections) + tuple(wiring_inputs))
-        self._fmi_schedule = schedule(self._fmi_wiring, "gauss-seidel", tuple(_split(o) for o in self.outputs))
-        for i, ref in enumerate(self.outputs):
+        # The outputs are read when a host asks (after the evaluation of the current time, which sets
+        # every connected input): a host that reads none costs none of their getters.
+        self._fmi_schedule = schedule(self._fmi_wiring, "gauss-seidel")
+        for ref in self.outputs:
             comp, var = _split(ref)
             member = self._fmi_members[comp]
             source = next(v for v in member.vars.values() if v.name == var)
@@ -202,7 +204,7 @@ class CompositeSlave(DriveSlave):
                      description=f"{member.__class__.__name__} {source.description}",
                      depends_on=sorted(_dependencies(self._fmi_wiring, (comp, var), feed)),
                      initial_depends_on=sorted(_dependencies(self._fmi_wiring, (comp, var), initial)),
-                     getter=lambda i=i: self._output(i))
+                     getter=lambda g=source.getter: self._output(g))
         self._fmi_engine: Engine | None = None
         self._k = 0  # internal steps done
         self._evaluated = False  # the cells hold the values of the current time and inputs
@@ -224,11 +226,10 @@ class CompositeSlave(DriveSlave):
         self._fmi_forward[ref] = (member, var.value_reference)
 
     # ------------------------------------------------------------------ the composite's values
-    def _output(self, i: int) -> Any:
+    def _output(self, getter: Callable[[], Any]) -> Any:
         if not self._evaluated:
             self._evaluate()
-        buf, j = self._fmi_engine.record_cells[i]
-        return buf[j]
+        return getter()
 
     def _host_value(self, name: str) -> Any:
         return self.__dict__[name]
