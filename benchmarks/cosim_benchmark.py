@@ -101,7 +101,7 @@ wall = time.perf_counter() - t0
 assert r.stopped is None, r.stopped
 print(wall, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 ''',
-    "container": '''
+    "closedloop": '''
 import sys, time
 from fmpy import simulate_fmu
 path, stop = sys.argv[1], float(sys.argv[2])
@@ -186,7 +186,7 @@ def main() -> None:
     cases = {
         "floor": lambda: child("floor", str(trivial), str(stop))[0],
         "master": lambda: child("master", str(stop))[0],
-        "closedloop_fmpy": lambda: child("container", loop, str(stop))[0],
+        "closedloop_fmpy": lambda: child("closedloop", loop, str(stop))[0],
         "libcosim": lambda: child("libcosim", str(ssp), str(stop), record, "annotated")[0],
     }
     fmusim_path, oms = fmusim(), omsimulator()

@@ -1,4 +1,4 @@
-"""The measurements that chose the DriveObserver's filter (controller_fmu/observer/README.md, "Design").
+"""The measurements that chose the DriveObserver's filter (docs/2026-12-observer-tuning.md).
 
 Run: ``python benchmarks/observer_tunings.py [--stop-time 40] [--engine master|libcosim]`` (needs the
 FMUs: ``python -m scenarios build``). Prints figures, asserts nothing.

@@ -1,8 +1,8 @@
 """The scenarios, as data: components, wiring, parameters, phases and variants.
 
 One description drives the project's master (:mod:`scenarios.master`), the SSP export
-(:mod:`scenarios.interop.ssp`), the containers (:mod:`scenarios.build.container`) and the
-sweeps.
+(:mod:`scenarios.interop.ssp`), the closed loop as one FMU (:mod:`scenarios.build.closed_loop`),
+the checks (:mod:`scenarios.acceptance`) and the sweeps.
 
 Two wirings exist (:data:`WIRINGS`): ``exact``, where the controllers read the plant's true
 ω1, ω2, x2 and x3, and ``measured`` (the rig), where the plant's angles and motor speed go

@@ -1,4 +1,4 @@
-"""Recorded signals of a run, from any engine (the master, libcosim, a container), and their CSV form."""
+"""Recorded signals of a run, from any engine (the master, libcosim, OMSimulator), and their CSV form."""
 
 from __future__ import annotations
 

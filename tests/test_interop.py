@@ -1,6 +1,6 @@
 """Interoperability: libcosim runs the SSP, the closed loop as one FMU, the FMI cross-check export.
 
-libcosim and the container run in child processes (a crash there must not take pytest down).
+libcosim and the C hosts run in child processes (a crash there must not take pytest down).
 """
 
 from __future__ import annotations
@@ -62,7 +62,8 @@ def test_libcosim_reproduces_the_master_jacobi(fmus, tmp_path, name):
     jacobi = run_master(scenario, "jacobi")
     assert len(time) == round(T / 1e-3) + 1
     np.testing.assert_array_equal(time, jacobi.time)
-    assert max_scaled_difference(data, jacobi.data, COMPARED) <= 1e-9  # measured: 0 (bit for bit)
+    for name in COMPARED:  # the same scheme and time arithmetic: bit for bit
+        np.testing.assert_array_equal(data[name], jacobi.data[name], err_msg=name)
     # Gauss-Seidel is another scheme: the same system, visibly different over the transients
     gs = run_master(scenario, "gauss-seidel")
     assert max_scaled_difference(data, gs.data, COMPARED) > 1e-4

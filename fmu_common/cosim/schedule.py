@@ -6,7 +6,7 @@ Per communication step [t_k, t_k + h]:
   dependencies. An input is set just before an output of its FMU that depends on it is read;
   inputs no output reads directly (``dependencies=""``) are set after all outputs at t_k are
   known. All inputs then hold over the step and every FMU does ``doStep(t_k, h)``.
-* **Jacobi** (libcosim's fixed-step algorithm, FMU containers): all outputs at t_k are read
+* **Jacobi** (libcosim's fixed-step algorithm, fmusim): all outputs at t_k are read
   first, with the inputs the FMUs still hold from the previous step; then all connected inputs
   are set from those outputs and every FMU does ``doStep(t_k, h)``. At t = 0 the inputs are the
   initialization's: the connected inputs are propagated once in initialization mode, in the
