@@ -52,6 +52,9 @@ TOL_W = 1e-10  # rad/s: guard band on speeds
 TOL_T = 1e-11  # N·m: guard band on torques
 RK4_DT = 1e-4  # s: internal step of the RK4 flow used by the smooth models
 MAX_EVENTS = 10_000  # per communication step; more means a Zeno-like mode chatter
+#: Pieces of one communication step at most: a drive whose fastest mode needs more (a stiffness
+#: or a constant of 1e300, which the ranges admit) is refused instead of stepping for ever.
+MAX_PIECES = 100_000
 # Events are located just past the boundary (guard = -tol); mode selection treats a band wider
 # than that as "on the boundary" and decides by the rates.
 BAND = 4.0
@@ -413,7 +416,14 @@ class DriveIntegrator:
         return _state(x, mode)
 
     def advance(self, state: DriveState, u_a: float, M_load: float, h: float) -> tuple[DriveState, int]:
-        """State after ``h`` seconds with ``u_a`` [V] and ``M_load`` [N·m] held; also the number of events."""
+        """State after ``h`` seconds with ``u_a`` [V] and ``M_load`` [N·m] held; also the number of events.
+
+        Raises ValueError when the step would take more than :data:`MAX_PIECES` pieces.
+        """
+        if not h <= MAX_PIECES * self.piece:
+            raise ValueError(f"a step of {h:g} s needs more than {MAX_PIECES} pieces of {self.piece:.3g} s: the "
+                             "drive's fastest mode is far beyond a physical drive (check C, km, ke, R, J1, J2, "
+                             "d_shaft, d_load)")
         if self._affine:
             return self._advance_affine(state, u_a, M_load, h)
         return self._advance_smooth(state, u_a, M_load, h)

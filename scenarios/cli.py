@@ -181,7 +181,7 @@ def _build(args: argparse.Namespace) -> int:
     unknown = set(args.names) - set(known)
     if unknown:
         raise ValueError(f"unknown FMU {', '.join(sorted(unknown))} (have {', '.join(known)})")
-    for path in build.build_all(args.out, names=args.names or None):
+    for path in build.build_all(args.out, names=args.names or None, self_contained=args.self_contained):
         print(f"built {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")
     return 0
 
@@ -416,6 +416,9 @@ def main(argv: list[str] | None = None) -> int:
     p_build = sub.add_parser("build", help="build every FMU into fmus/")
     p_build.add_argument("names", nargs="*", help="model identifiers to build (default: all)")
     p_build.add_argument("--out", type=Path, default=FMU_DIR, help="where the FMUs go (default: fmus/)")
+    p_build.add_argument("--self-contained", action="store_true",
+                         help="also write each FMU with its own CPython inside, for hosts with no Python, into "
+                              "OUT/self-contained/")
     p_build.set_defaults(func=_build)
 
     p_docs = sub.add_parser("docs", help="rewrite the variable tables of the FMUs' readmes from the FMU classes")

@@ -72,13 +72,15 @@ def windows_path(path: Path) -> str:
 
 
 def run(exe: Path, fmus: list[tuple[Extracted, str]], commands: list[str], env: dict[str, str] | None = None,
-        wine: list[str] | None = None, parallel: bool = False, logger: bool = True, timeout: float = 300) -> Run:
+        wine: list[str] | None = None, parallel: bool = False, logger: bool = True, timeout: float = 300,
+        prefix: list[str] | None = None) -> Run:
     """Run the host on ``fmus`` (each with its instance name) and ``commands``.
 
     ``env`` is the whole environment of the child (default: none at all); ``wine`` the command
-    that runs a Windows executable.
+    that runs a Windows executable; ``prefix`` a command that runs the whole (e.g. in a mount
+    namespace).
     """
-    args: list[str] = [*(wine or []), str(exe)]
+    args: list[str] = [*(prefix or []), *(wine or []), str(exe)]
     if parallel:
         args.append("--parallel")
     if not logger:

@@ -187,6 +187,19 @@ def test_non_finite_input_is_rejected_and_state_kept(plant, u_a):
     inst.free()
 
 
+@pytest.mark.parametrize("name", ["C", "km", "d_shaft"])
+def test_an_absurdly_fast_drive_is_refused_at_the_step_not_stepped_for_ever(plant, name):
+    """1e300 is within the ranges (> 0, no upper bound); its modes would need 1e150 pieces per step."""
+    inst = Instance(plant)
+    inst.init({name: 1e300, "u_a": 2.0})
+    before = inst.get("q1", "omega1", "q2", "omega2")
+    with pytest.raises(Exception, match="status 3"):
+        inst.fmu.doStep(0.0, 1e-3)
+    assert any("pieces" in m and "physical" in m for m in inst.errors()), inst.errors()
+    assert inst.get("q1", "omega1", "q2", "omega2") == before  # state unchanged
+    inst.free()
+
+
 def test_fixed_parameter_cannot_change_after_initialization(plant):
     inst = Instance(plant)
     inst.init()

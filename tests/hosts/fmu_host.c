@@ -17,8 +17,12 @@
  *     dostep:T:H           one fmi2DoStep
  *     run:H:N:VR,VR,...    N fmi2DoSteps of H from t = 0 (after init/exit), each step's outputs
  *                          printed as "row NAME t v1 v2 ..." with %.17g
+ *     simulate:H:N:VR,...  the same on fmpy.simulate_fmu's grid: step n from n*H, of (n+1)*H - n*H
+ *     state                fmi2GetFMUstate, serialize, deserialize, fmi2SetFMUstate twice, free both;
+ *                          prints the worst status and the serialized size
  *     free                 fmi2Terminate (if initialized) and fmi2FreeInstance
  *     pythons              the number of CPython libraries mapped in the process
+ *     libpythons           their paths (Windows: their module names), separated by spaces
  *     threads:VR:N:R       (Linux) on a second thread with no Python thread state, as libcosim's
  *                          workers, R rounds of N fmi2GetReal(VR) and N fmi2DoStep(h = 1 ms);
  *                          then 50 short-lived threads make one fmi2GetReal each. Prints the
@@ -68,6 +72,9 @@ typedef struct {
     S (*set_real)(C, const unsigned *, size_t, const double *);
     S (*get_real)(C, const unsigned *, size_t, double *);
     S (*do_step)(C, double, double, int);
+    S (*get_state)(C, void **), (*set_state)(C, void *), (*free_state)(C, void **);
+    S (*state_size)(C, void *, size_t *), (*serialize)(C, void *, char *, size_t);
+    S (*deserialize)(C, const char *, size_t, void **);
 } Fmu;
 
 static void logger(void *env, const char *name, S status, const char *category, const char *message, ...)
@@ -105,9 +112,11 @@ static void *symbol(void *lib, const char *name)
 #endif
 }
 
-static int pythons(void)
+static int pythons(char *names, size_t size)
 {
     int count = 0;
+    size_t used = 0;
+    names[0] = 0;
 #ifdef _WIN32
     HMODULE modules[1024];
     DWORD needed;
@@ -115,8 +124,10 @@ static int pythons(void)
         for (DWORD i = 0; i < needed / sizeof(HMODULE); i++) {
             char name[MAX_PATH];
             if (GetModuleBaseNameA(GetCurrentProcess(), modules[i], name, MAX_PATH) &&
-                _strnicmp(name, "python3", 7) == 0 && _stricmp(name, "python3.dll") != 0)
+                _strnicmp(name, "python3", 7) == 0 && _stricmp(name, "python3.dll") != 0) {
                 count++;
+                used += (size_t)snprintf(names + used, used < size ? size - used : 0, "%s%s", used ? " " : "", name);
+            }
         }
     }
 #else
@@ -133,6 +144,8 @@ static int pythons(void)
     }
     if (maps) fclose(maps);
     count = n_seen;
+    for (int i = 0; i < n_seen; i++)
+        used += (size_t)snprintf(names + used, used < size ? size - used : 0, "%s%s", used ? " " : "", seen[i]);
 #endif
     return count;
 }
@@ -178,6 +191,12 @@ static int open_fmu(Fmu *f, const char *dir, const char *model, const char *guid
     GET(set_real, "fmi2SetReal");
     GET(get_real, "fmi2GetReal");
     GET(do_step, "fmi2DoStep");
+    GET(get_state, "fmi2GetFMUstate");
+    GET(set_state, "fmi2SetFMUstate");
+    GET(free_state, "fmi2FreeFMUstate");
+    GET(state_size, "fmi2SerializedFMUstateSize");
+    GET(serialize, "fmi2SerializeFMUstate");
+    GET(deserialize, "fmi2DeSerializeFMUstate");
 #undef GET
     if (defer) {
         snprintf(uri_out, 4200, "%s", uri);
@@ -330,8 +349,13 @@ int main(int argc, char **argv)
                 if (strcmp(fmus[k].name, cmd + 1) == 0) f = &fmus[k];
             cmd = colon + 1;
         }
-        if (strcmp(cmd, "pythons") == 0) {
-            printf("process pythons -> %d\n", pythons());
+        if (strcmp(cmd, "pythons") == 0 || strcmp(cmd, "libpythons") == 0) {
+            static char names[16 * 1024];
+            int count = pythons(names, sizeof(names));
+            if (strcmp(cmd, "pythons") == 0)
+                printf("process pythons -> %d\n", count);
+            else
+                printf("process libpythons -> %s\n", names);
             continue;
         }
         if (f == NULL) continue;
@@ -355,8 +379,9 @@ int main(int argc, char **argv)
         } else if (strncmp(cmd, "dostep:", 7) == 0) {
             double t = strtod(cmd + 7, NULL), h = strtod(strchr(cmd + 7, ':') + 1, NULL);
             printf("%s %s -> %d\n", f->name, cmd, f->do_step(f->c, t, h, 1));
-        } else if (strncmp(cmd, "run:", 4) == 0) {
-            char *p = cmd + 4;
+        } else if (strncmp(cmd, "run:", 4) == 0 || strncmp(cmd, "simulate:", 9) == 0) {
+            int grid = cmd[0] == 's'; /* fmpy.simulate_fmu's: from n*H, to (n+1)*H */
+            char *p = cmd + (grid ? 9 : 4);
             double h = strtod(p, &p);
             long steps = strtol(p + 1, &p, 10);
             unsigned vrs[64];
@@ -367,7 +392,8 @@ int main(int argc, char **argv)
             for (long k = 0; k <= steps && worst <= 1; k++) {
                 double t = (double)k * h;
                 if (k > 0) {
-                    S s = f->do_step(f->c, t - h, h, 1);
+                    double from = grid ? (double)(k - 1) * h : t - h;
+                    S s = f->do_step(f->c, from, grid ? t - from : h, 1);
                     if (s > worst) worst = s;
                 }
                 S s = f->get_real(f->c, vrs, m, values);
@@ -381,6 +407,20 @@ int main(int argc, char **argv)
         } else if (strncmp(cmd, "threads:", 8) == 0) {
             threads(f, cmd + 8);
 #endif
+        } else if (strcmp(cmd, "state") == 0) {
+            void *state = NULL, *back = NULL;
+            size_t size = 0;
+            S worst = f->get_state(f->c, &state), s;
+            if ((s = f->state_size(f->c, state, &size)) > worst) worst = s;
+            char *bytes = calloc(size ? size : 1, 1);
+            if ((s = f->serialize(f->c, state, bytes, size)) > worst) worst = s;
+            if ((s = f->deserialize(f->c, bytes, size, &back)) > worst) worst = s;
+            if ((s = f->set_state(f->c, back)) > worst) worst = s;
+            if ((s = f->set_state(f->c, state)) > worst) worst = s;
+            if ((s = f->free_state(f->c, &back)) > worst) worst = s;
+            if ((s = f->free_state(f->c, &state)) > worst) worst = s;
+            free(bytes);
+            printf("%s state -> %d %zu\n", f->name, worst, size);
         } else if (strcmp(cmd, "free") == 0) {
             if (f->initialized) f->terminate(f->c);
             f->free_instance(f->c);
