@@ -1,7 +1,7 @@
 """The drive's physics that several FMUs share: the amplifier's limit, the backlash's dead zone, the encoders' quantum.
 
-The plant (:mod:`plant_fmu.physics`) is the drive; the observer's model
-(:mod:`controller_fmu.observer.law`) and the sensors (:mod:`sensors_fmu.law`) describe the same
+The plant (:mod:`plant_fmu.law`) is the drive; the observer's model
+(:mod:`observer_fmu.law`) and the sensors (:mod:`sensors_fmu.law`) describe the same
 hardware, so they use these functions rather than their own copies.
 """
 

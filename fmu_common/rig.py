@@ -1,7 +1,7 @@
 """The project's lab rig: every default physical value, once.
 
 The paper gives no values; these are the project's lab-scale rig. The plant's parameters
-(:class:`plant_fmu.physics.DriveParameters`), the backstepping controller's known
+(:class:`plant_fmu.law.DriveParameters`), the backstepping controller's known
 coefficients and monitoring truth, the tests and the scenarios all take their defaults from
 here, and every FMU ships this module.
 """

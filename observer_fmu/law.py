@@ -1,6 +1,6 @@
 """State observer of the two-mass drive: ω1, ω2, x2 = q1 − q2, x3 = ω1 − ω2 from the encoders.
 
-Plain functions in plain Python, no FMI (the adapter is :mod:`controller_fmu.observer.fmu`).
+Plain functions in plain Python, no FMI (the adapter is :mod:`observer_fmu.fmu`).
 README.md has the equations and the design.
 
 Model: the drive's equations with its known coefficients, a nominal backlash and friction,

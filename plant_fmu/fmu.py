@@ -9,8 +9,8 @@ from pythonfmu import Boolean, DefaultExperiment
 
 from fmu_common.slave import DriveSlave, Enumeration
 
-from . import physics
-from .hybrid import DriveIntegrator, DriveState
+from . import law
+from .integrator import DriveIntegrator, DriveState
 
 _PARAMETERS = {
     "J1": ("kg.m2", "Motor inertia J1"),
@@ -35,7 +35,7 @@ class DrivePlant(DriveSlave):
 
     description = "Two-mass DC drive: DC motor, elastic shaft with backlash 2*delta, Coulomb friction on the load"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
-    constraints = physics.CONSTRAINTS
+    constraints = law.CONSTRAINTS
     enumerations = (
         Enumeration("ShaftModel", "Shaft torque model", (
             ("dead_zone", "Dead zone of eq. (2), exact"),
@@ -48,10 +48,10 @@ class DrivePlant(DriveSlave):
     )
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self.add_parameters(_PARAMETERS, physics.DriveParameters(), limits=physics.LIMITS)
-        self.add("shaft_model", physics.DEAD_ZONE, causality="parameter", enumeration="ShaftModel",
+        self.add_parameters(_PARAMETERS, law.DriveParameters(), limits=law.LIMITS)
+        self.add("shaft_model", law.DEAD_ZONE, causality="parameter", enumeration="ShaftModel",
                  description="Shaft torque model: 1 dead zone (eq. 2), 2 smooth tanh (eq. 7)")
-        self.add("friction_model", physics.COULOMB, causality="parameter", enumeration="FrictionModel",
+        self.add("friction_model", law.COULOMB, causality="parameter", enumeration="FrictionModel",
                  description="Load friction model: 1 Coulomb with stick (eq. 3), 2 smooth tanh (eq. 8)")
         for name, unit, text in (
             ("q1_0", "rad", "Initial motor angle q1(0)"),
@@ -90,12 +90,12 @@ class DrivePlant(DriveSlave):
                  description="True while the load is stuck by static friction (omega2 = 0)", depends_on=(),
                  getter=lambda: self.state.mode[1] == 0)
         self.add("energy", causality="output", unit="J", description="Stored kinetic and spring energy [J]",
-                 depends_on=(), getter=lambda: physics.energy(self.state.x, self.params()))
+                 depends_on=(), getter=lambda: law.energy(self.state.x, self.params()))
 
     # -- model
-    def params(self) -> physics.DriveParameters:
+    def params(self) -> law.DriveParameters:
         """The parameters as currently set."""
-        return self.parameters_as(physics.DriveParameters)
+        return self.parameters_as(law.DriveParameters)
 
     def initialize(self) -> None:
         y0 = (self.q1_0, self.omega1_0, self.q2_0, self.omega2_0)
@@ -119,13 +119,13 @@ class DrivePlant(DriveSlave):
     # -- outputs
     def _shaft_torque(self) -> float:
         q1, w1, q2, w2 = self.state.x
-        return physics.shaft_torque(q1 - q2, w1 - w2, self.params())
+        return law.shaft_torque(q1 - q2, w1 - w2, self.params())
 
     def _friction_torque(self) -> float:
         p = self.params()
         if self.state.mode[1] == 0:
-            return physics.stick_friction_torque(self._shaft_torque(), self.M_load, p)
-        return physics.slip_friction_torque(self.state.x[3], p)
+            return law.stick_friction_torque(self._shaft_torque(), self.M_load, p)
+        return law.slip_friction_torque(self.state.x[3], p)
 
     def _current(self) -> float:
-        return physics.armature_current(self.u_a, self.state.x[1], self.params())
+        return law.armature_current(self.u_a, self.state.x[1], self.params())

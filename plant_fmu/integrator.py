@@ -42,7 +42,7 @@ from collections.abc import Callable, Iterable
 from fmu_common.linalg import taylor_expm
 from fmu_common.ode import rk4
 
-from .physics import COULOMB, DEAD_ZONE, DriveParameters, motor_voltage
+from .law import COULOMB, DEAD_ZONE, DriveParameters, motor_voltage
 
 Mode = tuple[int | None, int | None]
 State4 = tuple[float, float, float, float]

@@ -8,8 +8,8 @@ from pythonfmu import DefaultExperiment, String
 
 from fmu_common.slave import DriveSlave
 
+from . import law as reference
 from . import profile
-from . import signals as reference
 
 _PARAMETERS = {
     "y0": ("rad/s", "Constant part of the speed reference y_d"),

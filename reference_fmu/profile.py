@@ -14,7 +14,7 @@ are skipped). Between the first and the last time, y_d is the natural cubic spli
 points (second derivative zero at both ends) and dy_d, d²y_d, d³y_d are its exact derivatives
 (d³y_d is constant on each interval and jumps at the knots). Before the first time and from the
 last time on, y_d holds the end value and its derivatives are zero: each piece is a half-open
-interval ``[t_i, t_i+1)``, as the sine of :mod:`reference_fmu.signals` starts at ``t_ref``.
+interval ``[t_i, t_i+1)``, as the sine of :mod:`reference_fmu.law` starts at ``t_ref``.
 
 A relative path is resolved against the current working directory of the process when the file
 is read (``os.path.abspath``); a host that runs the FMU from another directory passes an

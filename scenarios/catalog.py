@@ -200,7 +200,7 @@ def encoders(cpr: int) -> dict[str, Any]:
 #: The twist through the observer, as the backstepping controller reads it on encoders: the
 #: observer's twist takes its corrections through a 1 s low-pass (its quantization does not reach
 #: the twist loop), and the controller trims the twist's slow bias off with an integral of the
-#: speed error (T_i = 0.3 s). README.md, "What the rig shows"; controller_fmu/observer/README.md.
+#: speed error (T_i = 0.3 s). README.md, "What the rig shows"; observer_fmu/README.md.
 OBSERVED_TWIST: dict[str, Any] = {"observer.twist_tau": 1.0, "abc.twist_trim_time": 0.3}
 
 

@@ -20,9 +20,9 @@ from controller_fmu.backstepping.sampled import BacksteppingLaw, Reference
 from controller_fmu.pid import law as pid
 from controller_fmu.switch import law as switch
 from fmu_common import rig
-from plant_fmu.hybrid import DriveIntegrator
-from plant_fmu.physics import DriveParameters
-from reference_fmu import signals as reference
+from plant_fmu.integrator import DriveIntegrator
+from plant_fmu.law import DriveParameters
+from reference_fmu import law as reference
 
 
 def _pick(params: dict[str, Any], comp: str, names) -> dict[str, Any]:

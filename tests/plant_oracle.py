@@ -1,4 +1,4 @@
-"""The plant's event loop as it was written on numpy arrays: an oracle for plant_fmu.hybrid.
+"""The plant's event loop as it was written on numpy arrays: an oracle for plant_fmu.integrator.
 
 The plant integrates in scalars (plain Python: the FMUs ship no numpy). This is the same
 automaton written independently on numpy arrays, with scipy's matrix exponential for the exact
@@ -13,8 +13,8 @@ import math
 import numpy as np
 import scipy.linalg
 
-from plant_fmu.hybrid import BAND, MAX_EVENTS, RK4_DT, TOL_T, TOL_W, TOL_X, Mode, _hermite_min
-from plant_fmu.physics import COULOMB, DEAD_ZONE, DriveParameters, motor_voltage
+from plant_fmu.integrator import BAND, MAX_EVENTS, RK4_DT, TOL_T, TOL_W, TOL_X, Mode, _hermite_min
+from plant_fmu.law import COULOMB, DEAD_ZONE, DriveParameters, motor_voltage
 
 _DIP_MARGIN = 0.05
 

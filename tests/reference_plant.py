@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from plant_fmu.physics import DriveParameters
+from plant_fmu.law import DriveParameters
 
 
 def _rhs(p: DriveParameters, u_a: float, M_load: float, side: int, slip: int):

@@ -7,8 +7,8 @@ import math
 import pytest
 from fmpy import read_model_description
 
-from controller_fmu.observer import law as ob
 from fmu_common import rig
+from observer_fmu import law as ob
 from tests.fmu_util import Instance
 
 H = 1e-3

@@ -1,4 +1,4 @@
-"""The observer's filter design and estimates (controller_fmu.observer.law) as plain functions."""
+"""The observer's filter design and estimates (observer_fmu.law) as plain functions."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from controller_fmu.observer import law as ob
 from fmu_common import linalg
 from fmu_common.drive import encoder_quantum
-from plant_fmu.hybrid import DriveIntegrator
-from plant_fmu.physics import DriveParameters
+from observer_fmu import law as ob
+from plant_fmu.integrator import DriveIntegrator
+from plant_fmu.law import DriveParameters
 from sensors_fmu import law as sl
 
 H = 1e-3

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
 
-from plant_fmu.hybrid import DriveIntegrator
-from plant_fmu.physics import DriveParameters
+from plant_fmu.integrator import DriveIntegrator
+from plant_fmu.law import DriveParameters
 from tests.fmu_util import Instance
 
 P = DriveParameters()

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from plant_fmu import hybrid, physics
-from plant_fmu.hybrid import DriveIntegrator
-from plant_fmu.physics import DriveParameters
+from plant_fmu import integrator, law
+from plant_fmu.integrator import DriveIntegrator
+from plant_fmu.law import DriveParameters
 from tests import plant_oracle
 from tests.plant_oracle import OracleIntegrator
 from tests.reference_plant import simulate_reference
@@ -61,8 +61,8 @@ def test_propagators_are_the_exact_flow():
 
 def test_no_torque_inside_dead_zone():
     for x2 in np.linspace(-P.delta, P.delta, 41):
-        assert physics.shaft_torque(float(x2), 3.0, P) == 0.0
-    assert physics.shaft_torque(P.delta + 0.01, 0.0, P) == pytest.approx(P.C * 0.01)
+        assert law.shaft_torque(float(x2), 3.0, P) == 0.0
+    assert law.shaft_torque(P.delta + 0.01, 0.0, P) == pytest.approx(P.C * 0.01)
     # Motor spins inside the gap: the load, at rest, never moves.
     y0 = [0.0, 0.0, 0.0, 0.0]
     t, y, modes = run(P, 1e-3, 0.02, lambda t: 0.5, y0=y0)
@@ -86,7 +86,7 @@ def test_stick_holds_the_load_exactly():
     # 0.2 V: at stall the motor gives km*ka*u/R = 0.024 N·m, and at most twice that while the
     # spring swings (< alpha). Start in contact, so there is no impact through the gap.
     t, y, modes = run(P, 1e-3, 3.0, lambda t: 0.2, y0=[P.delta, 0.0, 0.0, 0.0])
-    Ts = np.array([physics.shaft_torque(a - b, c - d, P) for a, c, b, d in y])
+    Ts = np.array([law.shaft_torque(a - b, c - d, P) for a, c, b, d in y])
     assert np.all(np.abs(Ts) < P.alpha)
     assert np.all(y[:, 2] == 0.0) and np.all(y[:, 3] == 0.0)  # not a creep of 1e-15
     assert all(m[1] == 0 for m in modes)
@@ -116,18 +116,18 @@ def test_energy_never_increases_without_voltage(seed):
     rng = np.random.default_rng(seed)
     y0 = (rng.normal(size=4) * [0.05, 30.0, 0.05, 30.0]).tolist()
     _, y, _ = run(P, 1e-3, 2.0, lambda t: 0.0, y0=y0)
-    e = np.array([physics.energy(s, P) for s in y])
+    e = np.array([law.energy(s, P) for s in y])
     assert np.all(np.diff(e) <= 1e-12 * e[0])
     assert e[-1] < e[0]
 
 
 def test_smooth_model_vector_field_is_eq_9():
-    p = DriveParameters(shaft_model=physics.SMOOTH_SHAFT, friction_model=physics.SMOOTH_FRICTION, u_max=1e9)
+    p = DriveParameters(shaft_model=law.SMOOTH_SHAFT, friction_model=law.SMOOTH_FRICTION, u_max=1e9)
     rng = np.random.default_rng(3)
     for _ in range(200):
         y = (rng.normal(size=4) * [0.1, 20.0, 0.1, 20.0]).tolist()
         u = float(rng.uniform(-10, 10))
-        dy = hybrid.mode_rhs((None, None), *y, p.ka * u, 0.0, p)
+        dy = integrator.mode_rhs((None, None), *y, p.ka * u, 0.0, p)
         x = np.array([y[3], y[0] - y[2], y[1] - y[3]])
         dx = np.array([dy[3], dy[0] - dy[2], dy[1] - dy[3]])
         # eq. (9) written out here
@@ -169,18 +169,18 @@ def test_result_independent_of_step(reference):
 
 def test_viscous_and_smooth_options_run_and_dissipate():
     for p in (DriveParameters(d_shaft=0.01, d_load=1e-4),
-              DriveParameters(shaft_model=physics.SMOOTH_SHAFT),
-              DriveParameters(friction_model=physics.SMOOTH_FRICTION)):
+              DriveParameters(shaft_model=law.SMOOTH_SHAFT),
+              DriveParameters(friction_model=law.SMOOTH_FRICTION)):
         _, y, _ = run(p, 1e-3, 1.0, lambda t: 0.0, y0=[0.1, 20.0, 0.0, -10.0])
-        e = np.array([physics.energy(s, p) for s in y])
+        e = np.array([law.energy(s, p) for s in y])
         assert np.all(np.diff(e) <= 1e-9 * e[0])
 
 
 def test_parameter_problems_name_the_variable():
-    probs = physics.parameter_problems(DriveParameters(J1=0.0, delta=-0.1, R=float("nan")))
+    probs = law.parameter_problems(DriveParameters(J1=0.0, delta=-0.1, R=float("nan")))
     text = " ".join(probs)
     assert "J1 = 0.0" in text and "delta = -0.1" in text and "R = nan" in text
-    assert physics.parameter_problems(P) == []
+    assert law.parameter_problems(P) == []
 
 
 # -- the plant's scalar integrator against the numpy oracle (tests/plant_oracle.py)
@@ -204,15 +204,15 @@ def _random_states(rng, n):
         yield (q2 + x2, w1, q2, w2), float(rng.uniform(-10, 10)), float(rng.choice([0.0, 0.03, -0.06]))
 
 
-ALL_MODELS = [*AFFINE_PARAMS, DriveParameters(shaft_model=physics.SMOOTH_SHAFT),
-              DriveParameters(friction_model=physics.SMOOTH_FRICTION),
-              DriveParameters(shaft_model=physics.SMOOTH_SHAFT, friction_model=physics.SMOOTH_FRICTION, d_shaft=0.01)]
+ALL_MODELS = [*AFFINE_PARAMS, DriveParameters(shaft_model=law.SMOOTH_SHAFT),
+              DriveParameters(friction_model=law.SMOOTH_FRICTION),
+              DriveParameters(shaft_model=law.SMOOTH_SHAFT, friction_model=law.SMOOTH_FRICTION, d_shaft=0.01)]
 
 
 def _modes(p: DriveParameters):
-    contacts = (None,) if p.shaft_model == physics.SMOOTH_SHAFT else (
+    contacts = (None,) if p.shaft_model == law.SMOOTH_SHAFT else (
         (0, 1, -1, 2, -2) if p.d_shaft > 0 else (0, 1, -1))
-    frictions = (None,) if p.friction_model == physics.SMOOTH_FRICTION else (0, 1, -1)
+    frictions = (None,) if p.friction_model == law.SMOOTH_FRICTION else (0, 1, -1)
     return [(c, f) for c in contacts for f in frictions]
 
 
@@ -222,12 +222,12 @@ def test_rhs_and_guards_match_the_oracle(p):
     rng = np.random.default_rng(7)
     for x, u_a, M_load in _random_states(rng, 300):
         y = np.array(x)
-        u_r = physics.motor_voltage(u_a, p)
+        u_r = law.motor_voltage(u_a, p)
         for mode in _modes(p):
-            f = hybrid.mode_rhs(mode, *x, u_r, M_load, p)
+            f = integrator.mode_rhs(mode, *x, u_r, M_load, p)
             assert f == tuple(plant_oracle.mode_rhs(y, mode, u_r, M_load, p))  # same operations: bit for bit
             g, rows, tols = plant_oracle.guards(y, mode, M_load, p)
-            scalar = hybrid.guards(mode, *x, f, M_load, p)
+            scalar = integrator.guards(mode, *x, f, M_load, p)
             assert [s[2] for s in scalar] == list(tols)
             for (value, rate, _), gi, row in zip(scalar, g, rows, strict=True):
                 assert value == pytest.approx(gi, rel=1e-12, abs=1e-13)
@@ -246,9 +246,9 @@ def test_select_mode_matches_the_oracle(p):
     integ = DriveIntegrator(p)
     rng = np.random.default_rng(8)
     for x, u_a, M_load in _random_states(rng, 2000):
-        u_r = physics.motor_voltage(u_a, p)
+        u_r = law.motor_voltage(u_a, p)
         mode, y = plant_oracle.select_mode(np.array(x), u_r, M_load, p)
-        assert hybrid.select_mode(*x, u_r, M_load, p) == (mode, tuple(y))
+        assert integrator.select_mode(*x, u_r, M_load, p) == (mode, tuple(y))
         if p.affine:  # the shortcut at the start of a stuck step decides as select_mode does, whatever the stuck mode
             for stuck in (m for m in _modes(p) if m[1] == 0):
                 assert integ._reselect_stuck(stuck, *x, u_r, M_load) == (mode, tuple(y))
@@ -276,7 +276,7 @@ def test_integrator_agrees_with_the_oracle(p):
         (a, ea), (y, mode, eb) = ours.advance(a, u, 0.01, 1e-3), oracle.advance(y, mode, u, 0.01, 1e-3)
         assert a.mode == mode and ea == eb, k
         events += ea
-    smooth_only = p.shaft_model == physics.SMOOTH_SHAFT and p.friction_model == physics.SMOOTH_FRICTION
+    smooth_only = p.shaft_model == law.SMOOTH_SHAFT and p.friction_model == law.SMOOTH_FRICTION
     assert events > 0 or smooth_only  # both smooth: no guards
     assert np.max(np.abs(np.array(a.x) - y)) < 1e-9
 
@@ -303,7 +303,7 @@ def test_agrees_with_a_40_digit_reference_of_the_same_automaton():
             return md.props[tau]
 
     with mp.workdps(40):
-        eps, hybrid._TAYLOR_EPS = hybrid._TAYLOR_EPS, mp.mpf(2) ** -135
+        eps, integrator._TAYLOR_EPS = integrator._TAYLOR_EPS, mp.mpf(2) ** -135
         try:
             ref = Reference(DriveParameters(**{k: (mp.mpf(v) if isinstance(v, float) else v)
                                                for k, v in P.__dict__.items()}))
@@ -313,7 +313,7 @@ def test_agrees_with_a_40_digit_reference_of_the_same_automaton():
                 s, _ = ref.advance(s, profile_u(k * 1e-3), 0.0, 1e-3)
                 y_ref.append(s.x)
         finally:
-            hybrid._TAYLOR_EPS = eps
+            integrator._TAYLOR_EPS = eps
         y_ref = np.array(y_ref, dtype=float)
     _, y, _ = run(P, 1e-3, 2.5, profile_u)
     assert np.max(np.abs(y - y_ref)) < 1e-10

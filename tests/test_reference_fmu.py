@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from fmpy import simulate_fmu
 
+from reference_fmu.law import ReferenceParameters, load_torque, reference_signals
 from reference_fmu.profile import load_profile, profile_signals
-from reference_fmu.signals import ReferenceParameters, load_torque, reference_signals
 from tests.fmu_util import Instance
 from tests.test_reference_law import BAD_FILES, SAMPLE
 

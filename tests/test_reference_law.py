@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
+from reference_fmu.law import ReferenceParameters, load_torque, reference_problems, reference_signals
 from reference_fmu.profile import ProfileError, load_profile, natural_cubic_spline, profile_signals, read_profile
-from reference_fmu.signals import ReferenceParameters, load_torque, reference_problems, reference_signals
 
 CASES = [ReferenceParameters(), ReferenceParameters(y0=0.0, amplitude=10.0, period=10.0),
          ReferenceParameters(y0=-3.0, amplitude=2.5, period=0.7, t_ref=1.3)]
@@ -240,8 +240,8 @@ def test_a_missing_or_unreadable_file_is_refused_with_its_name(tmp_path):
 
 def test_the_profile_needs_nothing_but_the_standard_library():
     code = ("import sys; sys.modules['numpy'] = None\n"
-            "from reference_fmu import profile, signals\n"
-            f"p = signals.ReferenceParameters(profile={str(SAMPLE)!r})\n"
-            "print(signals.reference_signals(1.0, p))\n")
+            "from reference_fmu import law\n"
+            f"p = law.ReferenceParameters(profile={str(SAMPLE)!r})\n"
+            "print(law.reference_signals(1.0, p))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == str(profile_signals(1.0, load_profile(str(SAMPLE))))

@@ -100,8 +100,8 @@ def test_no_reserved_reference_in_the_model_descriptions(fmus):
 def test_many_instances_with_errors_in_one_process_exit_cleanly(fmus):
     """200 instances with errors, the garbage collector run between them (pythonfmu's double
     release of a Fatal instance's objects crashed this), FMU states on a long-lived one."""
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "stress_instances.py"), "probe",
-                           str(fmus["ControlSwitch"]), "-n", "200"], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run([sys.executable, "-m", "tests.fmu_probe", "probe", str(fmus["ControlSwitch"]), "-n", "200"],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = proc.stdout.strip().splitlines()[-1]
     assert "fatal" not in summary and "getReal(not Real):error" in summary, summary
@@ -130,6 +130,6 @@ def test_c_host_thread_keeps_one_python_thread_state(fmus, c_host, tmp_path):
 def test_memcheck_finds_no_invalid_access(fmus):
     """valgrind on a short probe: no invalid read or write, at exit either (pythonfmu's static
     Python state was released twice at exit before the shim registered its finalizer)."""
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "stress_instances.py"), "memcheck",
-                           str(fmus["ControlSwitch"]), "-n", "5"], capture_output=True, text=True, timeout=900)
+    proc = subprocess.run([sys.executable, "-m", "tests.fmu_probe", "memcheck", str(fmus["ControlSwitch"]), "-n", "5"],
+                          capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]

@@ -152,7 +152,8 @@ def test_replay_gives_a_whole_result_the_streams_metrics(fmus):
     with Master(sc.components, list(sc.connections), sc.variant_parameters()) as m:
         res = m.run(sc.stop_time, sc.step, record=list(sc.record))
     via = replay(res, StreamRecorder(phases=sc.phases))
-    assert via.extra["metrics"] == metrics_of(res.time, res.data, sc.phases)
+    for a, b in zip(via.extra["metrics"], metrics_of(res.time, res.data, sc.phases), strict=True):
+        assert all(_close(getattr(a, n), getattr(b, n)) for n in METRIC_NAMES), (a, b)  # blocks: the sums' order
 
 
 def _peak_rss_mb(stop_time: float, tmp_path: Path) -> float:

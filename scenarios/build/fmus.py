@@ -75,7 +75,7 @@ FMUS: tuple[FmuSpec, ...] = (
     _spec("ControlSwitch", "controller_fmu.switch"),
     _spec("ReferenceGenerator", "reference_fmu"),
     _spec("Sensors", "sensors_fmu"),
-    _spec("DriveObserver", "controller_fmu.observer"),
+    _spec("DriveObserver", "observer_fmu"),
     *(FmuSpec(model, "closed_loop_fmu.fmu", ("fmu_common", "plant_fmu", "reference_fmu", "controller_fmu.pid",
                                              "controller_fmu.backstepping", "controller_fmu.switch", "closed_loop_fmu"),
               "closed_loop_fmu/README.md", lambda model=model: closed_loop_resources(model))

@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controller_fmu.pid.law import PidGains
-from plant_fmu.physics import DriveParameters
+from plant_fmu.law import DriveParameters
 
 #: The project's rig: the plant's one table of defaults.
 RIG = DriveParameters()
