@@ -64,7 +64,8 @@ def run_omsimulator(scenario: Scenario, record: list[str] | tuple[str, ...], par
         raise OMSimulatorError("OMSimulator not found: set OMSIMULATOR or put it on PATH (see the module docstring)")
     params = scenario.variant_parameters() if parameters is None else parameters
     with tempfile.TemporaryDirectory() as tmp:
-        ssp = export_ssp(scenario, Path(tmp) / f"{scenario.name}.ssp", params, fmu_dir=fmu_dir, step=step)
+        ssp = export_ssp(scenario, Path(tmp) / f"{scenario.name}.ssp", params, fmu_dir=fmu_dir, step=step,
+                         record=record)
         result = Path(tmp) / "res.csv"
         proc = subprocess.run([binary, str(ssp), f"--stopTime={scenario.stop_time!r}", f"--resultFile={result}"],
                               capture_output=True, text=True, timeout=timeout, cwd=tmp)

@@ -28,6 +28,8 @@ OMS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/
 OSP = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 _TYPES = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean", "String": "String"}
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+#: OMSimulator's signal filter in the archive (the signals its result file records).
+SIGNAL_FILTER = "resources/signalFilter.xml"
 # The standard's prefixes: libcosim's SSP parser matches element names with them literally
 # ("ssd:SystemStructureDescription"), so ElementTree's default ns0/ns1 would not load there.
 # OMSimulator (pugixml) reads its annotation with the literal prefix oms: too.
@@ -57,6 +59,14 @@ def _ssv(name: str, values: dict[str, Any], types: dict[str, str]) -> bytes:
     return _xml(root)
 
 
+def _signal_filter(model: str, signals: list[str]) -> bytes:
+    """OMSimulator's signal filter: the signals its result file records (by default every variable of every FMU)."""
+    root = Element(f"{{{OMS}}}SignalFilter", version="1.0")
+    for ref in signals:
+        SubElement(root, f"{{{OMS}}}Variable", name=f"{model}.{model}.{ref}")  # model.system.component.variable
+    return _xml(root)
+
+
 def _oms_annotation(parent: Element, **simulation: str) -> Element:
     """OMSimulator's own annotation (``type="org.openmodelica"``); other tools ignore it."""
     annotations = SubElement(parent, f"{{{SSD}}}Annotations")
@@ -73,9 +83,12 @@ WORKER_THREADS = 0
 
 def system_structure(scenario: Scenario, parameters: dict[str, Any], stop_time: float,
                      fmu_dir: Path = FMU_DIR, step: float | None = None,
-                     worker_threads: int | None = WORKER_THREADS) -> tuple[bytes, dict[str, bytes]]:
+                     worker_threads: int | None = WORKER_THREADS,
+                     record: list[str] | tuple[str, ...] | None = None) -> tuple[bytes, dict[str, bytes]]:
     """The SSD document and the SSV files (by archive path) of a scenario.
 
+    ``record`` (default: the scenario's) is what OMSimulator's result file holds: its signal
+    filter, without which it reads every variable of every FMU, one FMI call each, twice a step.
     Two tool annotations say how to run it, each ignored by the other tools:
 
     * the System carries OMSimulator's fixed-step master (``oms-ma``, step ``step``, default
@@ -124,7 +137,10 @@ def system_structure(scenario: Scenario, parameters: dict[str, Any], stop_time: 
     master = _oms_annotation(system)
     SubElement(master, f"{{{OMS}}}FixedStepMaster", description="oms-ma", stepSize=h)
     experiment = SubElement(root, f"{{{SSD}}}DefaultExperiment", startTime="0", stopTime=repr(float(stop_time)))
-    _oms_annotation(experiment, resultFile=f"{scenario.name}_res.mat", loggingInterval="0", bufferSize="10")
+    recorded = [r for r in (scenario.record if record is None else record) if r.split(".", 1)[0] in scenario.components]
+    ssv_files[SIGNAL_FILTER] = _signal_filter(scenario.name, recorded)
+    _oms_annotation(experiment, resultFile=f"{scenario.name}_res.mat", loggingInterval="0", bufferSize="10",
+                    signalFilter=SIGNAL_FILTER)
     annotation = SubElement(experiment.find(f"{{{SSD}}}Annotations"), f"{{{SSC}}}Annotation",
                             type="com.opensimulationplatform")
     algorithm = {"baseStepSize": h, **({"numWorkerThreads": str(worker_threads)} if worker_threads is not None else {})}
@@ -134,10 +150,11 @@ def system_structure(scenario: Scenario, parameters: dict[str, Any], stop_time: 
 
 def export_ssp(scenario: Scenario, path: Path, parameters: dict[str, Any] | None = None,
                stop_time: float | None = None, fmu_dir: Path = FMU_DIR, step: float | None = None,
-               worker_threads: int | None = WORKER_THREADS) -> Path:
+               worker_threads: int | None = WORKER_THREADS, record: list[str] | tuple[str, ...] | None = None) -> Path:
     """Write ``scenario`` (one variant's ``parameters``) as an ``.ssp`` archive at ``path``."""
     params = scenario.variant_parameters() if parameters is None else parameters
-    ssd, ssvs = system_structure(scenario, params, stop_time or scenario.stop_time, fmu_dir, step, worker_threads)
+    ssd, ssvs = system_structure(scenario, params, stop_time or scenario.stop_time, fmu_dir, step, worker_threads,
+                                 record)
     entries = {"SystemStructure.ssd": ssd, **ssvs}
     for model in sorted(set(scenario.components.values())):
         entries[f"resources/{fmu_name(model)}"] = fmu_path(model, fmu_dir).read_bytes()
