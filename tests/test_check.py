@@ -300,3 +300,13 @@ def test_public_api():
     for name in ("Scenario", "Phase", "SCENARIOS", "RunSettings", "run_scenario", "check", "load_scenario"):
         assert getattr(scenarios, name) is not None
     assert scenarios.Scenario is Scenario
+
+
+def test_a_progress_bar_on_a_terminal_and_none_in_a_ci_log(fmus, tmp_path, capsys):
+    from scenarios.run import RunSettings, run_scenario
+
+    run_scenario(SCENARIOS["paper"], tmp_path / "bar", RunSettings(stop_time=1.0), plot=False, progress=True)
+    assert "s simulated" in capsys.readouterr().err  # what a terminal shows
+    proc = subprocess.run([sys.executable, "-m", "scenarios", "run", "paper", "--stop-time", "1", "--no-plot",
+                           "--out", str(tmp_path / "ci")], capture_output=True, text=True, cwd=tmp_path)
+    assert proc.returncode == 0 and "simulated" not in proc.stderr  # stderr a pipe: no bar
