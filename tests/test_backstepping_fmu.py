@@ -9,6 +9,7 @@ import pytest
 from fmpy import read_model_description, simulate_fmu
 
 from controller_fmu.backstepping import law as bs
+from controller_fmu.backstepping import sampled
 from controller_fmu.backstepping.sampled import BacksteppingLaw, Reference
 from fmu_common import rig
 from tests.fmu_util import Instance
@@ -49,7 +50,7 @@ def test_backstepping_output_and_adaptation_match_the_block(fmus):
     block = law.initial_state((0.01, 20.0), X, REF)
     out = law.evaluate(X, (0.01, 20.0), REF)
     u, z1, z2, z3 = inst.get("u_a", "z1", "z2", "z3")
-    assert u == block.outputs[0] == law.command(out) and (z1, z2, z3) == (out.z1, out.z2, out.z3)
+    assert u == block.outputs[0] == law.command_at(X, (0.01, 20.0), REF) and (z1, z2, z3) == out[1:4]
     u_applied = 0.3
     inst.set("u_applied", u_applied)
     for k in range(20):
@@ -171,7 +172,24 @@ def test_twist_trim_is_off_by_default_and_frozen_as_the_adaptation():
     assert trimmed.trim_rate(X, out) == pytest.approx(-0.07 / 0.3 * (X[0] - REF.yd))
     slow = (0.5, X[1], X[2])  # below adapt_min_speed: the load may stick, the model is wrong
     assert trimmed.trim_rate(slow, law.evaluate(slow, (0.01, 20.0), REF)) == 0.0
-    assert trimmed.trim_rate(X, out._replace(u=2 * trimmed.u_max)) == 0.0  # saturated
+    assert trimmed.trim_rate(X, (2 * trimmed.u_max, *out[1:])) == 0.0  # saturated
     # the default block is unchanged by the option's existence: its state has no trim
     block = law.step(law.initial_state((0.01, 20.0), X, REF), X, REF, True, 0.3, 1e-3)
     assert block.twist_trim == 0.0
+
+
+def test_plant_commands_are_the_switch_outputs_on_their_way():
+    """The commands the prediction integrates, i = 0 .. ℓ + N: switch.u(t_k+i−N), as plant_commands defines them."""
+    for delay in range(4):
+        law = BacksteppingLaw(_law().coeffs, _law().gains, loop_delay=delay)
+        n = sampled.MAX_LAG + delay + 2
+        st = sampled.SampledState((0.0, 0.0), tuple(100.0 + i for i in range(n)), (), 0, True)
+        applied = tuple(-1.0 - i for i in range(n))
+        for lag in range(sampled.MAX_LAG + 1):
+            for trust in (False, True):
+                want = []
+                for i in range(1 + lag + delay):
+                    j = i - delay
+                    want.append(applied[-j] if (j <= 0 and trust) else st.outputs[lag - j])
+                assert law.plant_commands(st, applied, lag, trust) == tuple(want), (delay, lag, trust)
+

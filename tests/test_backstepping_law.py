@@ -2,28 +2,104 @@
 
 V = z1²/(2 a1) + z2²/2 + z3²/2 + ξ1²/(2γ) + ξ2²/(2β), ξ = θ - θ̂, must satisfy
 V' = -c1 z1² - c2 z2² - c3 z3² on model (10) for the corrected law. V' is
-evaluated numerically with the runtime functions themselves (the code the FMU
-runs) by one complex-step directional derivative along the closed-loop vector
-field: every input s = (x, θ̂, yd, ẏd, ÿd, [y⃛d]) is replaced by s + i·h·ṡ,
-h = 1e-30, and V' = Im V(z(s + i h ṡ), θ - θ̂ - i h θ̂') / h. That is exact to
-rounding (no subtractive cancellation), so a tight relative tolerance can be used.
+evaluated numerically with the runtime code itself (the code the FMU runs: the block's
+``evaluate``, the generated law) on dual numbers, one directional derivative along the
+closed-loop vector field: every input s = (x, θ̂, yd, ẏd, ÿd, [y⃛d]) is replaced by s + ε·ṡ
+(ε² = 0), the laws' ``tanh`` (a module global) is rebound to one that takes dual numbers, and
+V' is the ε part of V(z(s + ε ṡ), θ - θ̂ - ε θ̂'). That is exact to rounding (no subtractive
+cancellation), so a tight relative tolerance can be used.
 """
 
+import ast
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import sympy as sp
 
+from controller_fmu.backstepping import generated_law
 from controller_fmu.backstepping import law as bs
 from controller_fmu.backstepping.derivation import derive_backstepping as dbs
-from controller_fmu.backstepping.sampled import BacksteppingLaw, Reference
+from controller_fmu.backstepping.sampled import PAPER, BacksteppingLaw, Reference
 from fmu_common import rig
+from fmu_common.ode import rk4
 
 N_STATES = 2000
-H = 1e-30  # complex-step size
 RIG = rig.KNOWN
 THETA_RIG = (rig.THETA1, rig.THETA2)
+
+
+class Dual:
+    """a + b·ε with ε² = 0: exact first derivatives through plain arithmetic; comparisons look at a."""
+
+    __slots__ = ("a", "b")
+
+    def __init__(self, a: float, b: float = 0.0) -> None:
+        self.a, self.b = a, b
+
+    @staticmethod
+    def of(x: "Dual | float") -> "Dual":
+        return x if isinstance(x, Dual) else Dual(x)
+
+    def __add__(self, o):
+        o = Dual.of(o)
+        return Dual(self.a + o.a, self.b + o.b)
+
+    __radd__ = __add__
+
+    def __sub__(self, o):
+        o = Dual.of(o)
+        return Dual(self.a - o.a, self.b - o.b)
+
+    def __rsub__(self, o):
+        return Dual.of(o) - self
+
+    def __mul__(self, o):
+        o = Dual.of(o)
+        return Dual(self.a * o.a, self.a * o.b + self.b * o.a)
+
+    __rmul__ = __mul__
+
+    def __truediv__(self, o):
+        o = Dual.of(o)
+        return Dual(self.a / o.a, (self.b * o.a - self.a * o.b) / (o.a * o.a))
+
+    def __rtruediv__(self, o):
+        return Dual.of(o) / self
+
+    def __neg__(self):
+        return Dual(-self.a, -self.b)
+
+    def __bool__(self):  # a value that is 0 with a derivative that is not is a case the laws never test
+        return bool(self.a)
+
+    def __lt__(self, o):
+        return self.a < Dual.of(o).a
+
+    def __le__(self, o):
+        return self.a <= Dual.of(o).a
+
+    def __gt__(self, o):
+        return self.a > Dual.of(o).a
+
+    def __ge__(self, o):
+        return self.a >= Dual.of(o).a
+
+    def tanh(self) -> "Dual":
+        t = math.tanh(self.a)
+        return Dual(t, self.b * (1.0 - t * t))
+
+
+def _tanh(x):
+    return x.tanh() if isinstance(x, Dual) else math.tanh(x)
+
+
+@pytest.fixture
+def dual(monkeypatch):
+    """The laws' tanh rebound to one of dual numbers (and floats)."""
+    monkeypatch.setattr(generated_law, "tanh", _tanh)
+    monkeypatch.setattr(bs, "tanh", _tanh)
 
 
 def _plant(x, theta, u, coeffs, gains):
@@ -57,6 +133,8 @@ def _random_case(rng):
     x = (rng.uniform(-50.0, 50.0), rng.uniform(-0.2, 0.2), rng.uniform(-30.0, 30.0))
     theta_hat = (rng.uniform(0.001, 0.999) * gains.theta1_max, rng.uniform(0.1, 50.0))
     ref = (rng.uniform(-30, 30), rng.uniform(-50, 50), rng.uniform(-200, 200), rng.uniform(-1e3, 1e3))
+    if rng.uniform() < 0.25:  # a set point: the generated law's functions for a constant reference
+        ref = (ref[0], 0.0, 0.0, 0.0)
     theta = (THETA_RIG[0] * rng.uniform(0.5, 1.5), THETA_RIG[1] * rng.uniform(0.5, 1.5))
     return coeffs, gains, x, theta_hat, ref, theta
 
@@ -67,45 +145,46 @@ def _kappa_term(x1, yd, theta2, coeffs, gains):
     return theta2 * z1 * (math.tanh(gains.b * x1) - math.tanh(gains.b * (x1 - gains.kappa * z1))) / coeffs.a1
 
 
-def _vdot_residual(law, s, ref_rates, theta, coeffs, gains):
-    """Return (V' + Σ ci zi², Σ ci zi², scale, V') for ``law(*s, coeffs, gains)``.
+def _vdot_residual(block, s, ref_rates, theta, evaluate=None):
+    """Return (V' + Σ ci zi², Σ ci zi², scale, V') for ``block.evaluate`` at ``s`` (dual numbers: fixture ``dual``).
 
-    ``s`` = (x1, x2, x3, θ̂1, θ̂2, *reference inputs); ``ref_rates`` are the time
-    derivatives of the reference inputs. ``scale`` = Σ ci zi² + Σ |terms of V'|
-    + Σ |zi|·|ẋi| + |z3|·|a4 u|: the last two are the sizes of the products
-    that cancel *inside* zi' = ẋi - α̇(i-1) (at extreme states u reaches 1e10 V
-    and ẋ3 ≈ α̇2), which bound the rounding error of any evaluation of V'.
+    ``block`` is a :class:`BacksteppingLaw` (``evaluate(x, θ̂, ref)``: another function of its
+    law); ``s`` = (x1, x2, x3, θ̂1, θ̂2, *reference inputs);
+    ``ref_rates`` are the time derivatives of the reference inputs. ``scale`` = Σ ci zi² +
+    Σ |terms of V'| + Σ |zi|·|ẋi| + |z3|·|a4 u|: the last two are the sizes of the products
+    that cancel *inside* zi' = ẋi - α̇(i-1) (at extreme states u reaches 1e10 V and
+    ẋ3 ≈ α̇2), which bound the rounding error of any evaluation of V'.
     """
-    out = law(*s, coeffs, gains)
-    xdot = _plant(s[:3], theta, out.u, coeffs, gains)
-    sdot = (*xdot, out.dtheta1, out.dtheta2, *ref_rates)
+    coeffs, gains = block.coeffs, block.gains
+    evaluate = evaluate or block.evaluate
+    out = evaluate(s[:3], s[3:5], s[5:])
+    u, z = out[0], out[1:4]
+    xdot = _plant(s[:3], theta, u, coeffs, gains)
+    sdot = (*xdot, out[4], out[5], *ref_rates)
     assert len(sdot) == len(s)
-    sc = [si + 1j * H * di for si, di in zip(s, sdot, strict=True)]
-    oc = law(*sc, coeffs, gains)
-    vc = bs.lyapunov(oc.z1, oc.z2, oc.z3, theta[0] - sc[3], theta[1] - sc[4], coeffs, gains)
-    vdot = np.imag(vc) / H
-    zdot = [np.imag(z) / H for z in (oc.z1, oc.z2, oc.z3)]
+    sd = [Dual(si, di) for si, di in zip(s, sdot, strict=True)]
+    od = evaluate(sd[:3], sd[3:5], sd[5:])
+    vd = bs.lyapunov(od[1], od[2], od[3], theta[0] - sd[3], theta[1] - sd[4], coeffs, gains)
+    vdot = vd.b
+    zdot = [zi.b for zi in od[1:4]]
     terms = (
-        out.z1 * zdot[0] / coeffs.a1,
-        out.z2 * zdot[1],
-        out.z3 * zdot[2],
-        -(theta[0] - s[3]) * out.dtheta1 / gains.gamma,
-        -(theta[1] - s[4]) * out.dtheta2 / gains.beta,
+        z[0] * zdot[0] / coeffs.a1,
+        z[1] * zdot[1],
+        z[2] * zdot[2],
+        -(theta[0] - s[3]) * out[4] / gains.gamma,
+        -(theta[1] - s[4]) * out[5] / gains.beta,
     )
-    neg = gains.c1 * out.z1**2 + gains.c2 * out.z2**2 + gains.c3 * out.z3**2
+    neg = gains.c1 * z[0] ** 2 + gains.c2 * z[1] ** 2 + gains.c3 * z[2] ** 2
     inner = (
-        abs(out.z1 * xdot[0]) / coeffs.a1
-        + abs(out.z2 * xdot[1])
-        + abs(out.z3) * (abs(xdot[2]) + abs(coeffs.a4 * out.u))
+        abs(z[0] * xdot[0]) / coeffs.a1
+        + abs(z[1] * xdot[1])
+        + abs(z[2]) * (abs(xdot[2]) + abs(coeffs.a4 * u))
     )
     return vdot + neg, neg, neg + sum(abs(t) for t in terms) + inner, vdot
 
 
-def _paper(reading):
-    def law(x1, x2, x3, t1, t2, yd, coeffs, gains):
-        return bs.paper_law(x1, x2, x3, t1, t2, yd, coeffs, gains, reading)
-
-    return law
+def _paper(coeffs, gains, reading):
+    return BacksteppingLaw(coeffs, gains, variant=PAPER, reading=reading)
 
 
 # ---------------------------------------------------------------- symbolic proof
@@ -119,7 +198,7 @@ def test_symbolic_residual_of_corrected_design_is_zero():
 
 
 def test_runtime_law_matches_symbolic_derivation():
-    """The hand-coded partial derivatives in corrected_law equal sympy's."""
+    """The generated law (corrected_law wraps it) equals sympy's lambdified design (projection inactive)."""
     d = dbs.corrected_design()
     syms = (dbs.x1, dbs.x2, dbs.x3, dbs.th1h, dbs.th2h, dbs.yd, dbs.dyd, dbs.d2yd, dbs.d3yd,
             dbs.a1, dbs.a2, dbs.a3, dbs.a4, dbs.c1, dbs.c2, dbs.c3, dbs.gam, dbs.bet, dbs.a, dbs.b, dbs.kappa)
@@ -136,8 +215,9 @@ def test_runtime_law_matches_symbolic_derivation():
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("dual")
 def test_symbolic_paper_residual_matches_numeric_and_is_nonzero():
-    """The sympy residual of (38)+(41) equals the complex-step one of paper_law, and is not 0."""
+    """The sympy residual of (38)+(41) equals the dual-number one of paper_law, and is not 0."""
     rng = np.random.default_rng(11)
     for reading in (0, 1):
         res = dbs.paper_residual(reading)
@@ -149,8 +229,8 @@ def test_symbolic_paper_residual_matches_numeric_and_is_nonzero():
         )
         for _ in range(20):
             coeffs, gains, x, th_hat, ref, theta = _random_case(rng)
-            num, _neg, scale, _ = _vdot_residual(_paper(reading), (*x, *th_hat, ref[0]), (0.0,),
-                                                 theta, coeffs, gains)
+            num, _neg, scale, _ = _vdot_residual(_paper(coeffs, gains, reading), (*x, *th_hat, ref[0]), (0.0,),
+                                                 theta)
             sym = res_f(np.tanh(gains.a * x[1]), np.tanh(gains.b * x[0]), *x, *th_hat, *theta, ref[0],
                         coeffs.a1, coeffs.a2, coeffs.a3, coeffs.a4, gains.c1, gains.c2, gains.c3,
                         gains.gamma, gains.beta, gains.a, gains.b)
@@ -160,29 +240,36 @@ def test_symbolic_paper_residual_matches_numeric_and_is_nonzero():
 # ---------------------------------------------------------------- numeric Lyapunov check
 
 
+@pytest.mark.usefixtures("dual")
 def test_corrected_law_lyapunov_identity_numeric():
     """V' = −Σ ci zi² − θ2 z1 [tanh(b x1) − tanh(b v)] / a1 at 2000 random cases, and V' <= −Σ ci zi².
 
     |V' + Σ ci zi² + κ term| <= 1e-9 (Σ ci zi² + Σ|terms|). Random: coefficients (each plant
     parameter ±20 %), gains (c's, γ, β over 1-2 decades), a, b (±20 %), θ1_max in
     (0.5, 0.99)/a, κ in {0, 1, uniform [0, 1]}, states, θ̂1 strictly inside (0, θ1_max),
-    θ̂2 > 0 (projection inactive), true θ (±50 %), yd..y⃛d.
+    θ̂2 > 0 (projection inactive), true θ (±50 %), yd..y⃛d (a set point in a quarter of the cases:
+    there also the law's function for a constant reference, which the command uses).
     """
     rng = np.random.default_rng(2024)
     rel, kappa_terms = [], []
     for _ in range(N_STATES):
         coeffs, gains, x, th_hat, ref, theta = _random_case(rng)
-        res, _neg, scale, _ = _vdot_residual(
-            bs.corrected_law, (*x, *th_hat, *ref), (*ref[1:], 0.0), theta, coeffs, gains
-        )
+        block = BacksteppingLaw(coeffs, gains)
+        res, _neg, scale, _ = _vdot_residual(block, (*x, *th_hat, *ref), (*ref[1:], 0.0), theta)
         term = _kappa_term(x[0], ref[0], theta[1], coeffs, gains)
         rel.append(abs(res + term) / scale)
+        if not any(ref[1:]):  # a set point: the command's function for a constant reference too
+            ev = block.corrected
+            res, _neg, scale, _ = _vdot_residual(block, (*x, *th_hat, *ref), (0.0, 0.0, 0.0, 0.0), theta,
+                                                 lambda x, th, r, ev=ev: ev.constant(*x, *th, r[0], ev.k_constant))
+            rel.append(abs(res + term) / scale)
         kappa_terms.append(term)
     rel, kappa_terms = np.array(rel), np.array(kappa_terms)
     assert rel.max() <= 1e-9, f"max relative residual {rel.max():.3g}"
     assert kappa_terms.min() >= 0.0 and kappa_terms.max() > 0.0  # V' <= −Σ ci zi², strictly for κ > 0
 
 
+@pytest.mark.usefixtures("dual")
 def test_paper_law_fails_lyapunov_identity():
     """The printed law (38) + (41) does not give V' = -Σ ci zi².
 
@@ -203,9 +290,8 @@ def test_paper_law_fails_lyapunov_identity():
         rel, pos = [], 0
         for _ in range(N_STATES):
             coeffs, gains, x, th_hat, ref, theta = _random_case(rng)
-            res, _neg, scale, vdot = _vdot_residual(
-                _paper(reading), (*x, *th_hat, ref[0]), (0.0,), theta, coeffs, gains
-            )
+            res, _neg, scale, vdot = _vdot_residual(_paper(coeffs, gains, reading), (*x, *th_hat, ref[0]), (0.0,),
+                                                    theta)
             rel.append(abs(res) / scale)
             pos += vdot > 0
         rel = np.array(rel)
@@ -234,17 +320,112 @@ def test_paper_readings_differ_only_in_printed_tanh_power():
 # ---------------------------------------------------------------- projection and validation
 
 
-def test_project_theta1_zeroes_outward_updates_only():
-    tmax = 0.03
-    assert bs.project_theta1(0.0, -1.0, tmax) == 0.0
-    assert bs.project_theta1(0.0, 1.0, tmax) == 1.0
-    assert bs.project_theta1(tmax, 1.0, tmax) == 0.0
-    assert bs.project_theta1(tmax, -1.0, tmax) == -1.0
-    assert bs.project_theta1(0.01, -1.0, tmax) == -1.0
-    assert bs.project_theta1(-1e-9, -1.0, tmax) == 0.0  # beyond the bound, still outward
-    assert bs.project_theta2(0.0, -5.0) == 0.0
-    assert bs.project_theta2(0.0, 5.0) == 5.0
-    assert bs.project_theta2(1e9, 5.0) == 5.0
+def _at_bounds(gains, n, seed):
+    """Random states with θ̂1 on a bound of [0, θ1_max] or θ̂2 = 0, alternately."""
+    rng = np.random.default_rng(seed)
+    for i in range(n):
+        x = (rng.uniform(-15, 15), rng.uniform(-0.06, 0.06), rng.uniform(-5, 5))
+        th = ((0.0, gains.theta1_max)[i % 2], rng.uniform(1.0, 50.0)) if i % 3 else (rng.uniform(0, 0.03), 0.0)
+        ref = (rng.uniform(-10, 10), rng.uniform(-10, 10), rng.uniform(-10, 10), rng.uniform(-10, 10))
+        yield x, th, ref
+
+
+def test_the_folded_variants_are_the_general_law():
+    """law_kappa1, law_constant, law_kappa1_constant (values folded in) equal law at those values, to rounding."""
+    rng = np.random.default_rng(8)
+    variants = ((generated_law.law_kappa1, generated_law.constants_kappa1, True, False),
+                (generated_law.law_constant, generated_law.constants_constant, False, True),
+                (generated_law.law_kappa1_constant, generated_law.constants_kappa1_constant, True, True))
+    for _ in range(200):
+        coeffs, gains, x, th_hat, ref, _theta = _random_case(rng)
+        for law, constants, kappa1, constant in variants:
+            g = replace(gains, kappa=1.0) if kappa1 else gains
+            r = (ref[0], 0.0, 0.0, 0.0) if constant else ref
+            p = (coeffs.a1, coeffs.a2, coeffs.a3, coeffs.a4, g.c1, g.c2, g.c3, g.gamma, g.beta, g.a, g.b, g.kappa,
+                 g.theta1_max)
+            want = generated_law.law(*x, *th_hat, *r, generated_law.constants(*p))
+            got = law(*x, *th_hat, *(r[:1] if constant else r), constants(*p))
+            scale = [max(1.0, abs(w)) for w in want]
+            assert max(abs(a - b) / s for a, b, s in zip(got, want, scale, strict=True)) < 1e-10
+
+
+def test_the_law_projects_the_rates_outward_only():
+    """r = Proj(Γτ3): zero where the estimate is on a bound and Γτ3 points out, Γτ3 otherwise (project_rate)."""
+    coeffs = bs.KnownCoefficients.from_plant(**RIG)
+    gains = bs.BacksteppingGains(gamma=1e-3, beta=100.0)
+    block = BacksteppingLaw(coeffs, gains, u_max=math.inf)
+    seen = set()
+    for x, th, ref in _at_bounds(gains, 600, 1):
+        out = block.evaluate(x, th, ref)
+        assert out[6] == bs.project_rate(th[0], out[4], 0.0, gains.theta1_max)
+        assert out[7] == bs.project_rate(th[1], out[5], 0.0, math.inf)
+        seen |= {(i, th[i], out[4 + i] > 0.0) for i in (0, 1) if out[6 + i] == 0.0}
+        applied = block.advance((10.0, *x[1:]), th, ref, 1e-3, out)  # what the block applies: θ̂ + h r, on the box
+        assert applied == (min(max(th[0] + 1e-3 * out[6], 0.0), gains.theta1_max), max(th[1] + 1e-3 * out[7], 0.0))
+    # each bound was met with an outward rate: θ̂1 = 0 falling, θ̂1 = θ1_max rising, θ̂2 = 0 falling
+    assert {(0, 0.0, False), (0, gains.theta1_max, True), (1, 0.0, False)} <= seen
+
+
+@pytest.mark.usefixtures("dual")
+def test_the_command_cancels_the_projected_rate():
+    """With θ = θ̂ and θ̂' = r (the applied rate), z1 z1'/a1 + z2 z2' + z3 z3' = −Σ ci zi² − κ term
+    − z2 ∂α1/∂θ̂ (r − Γτ3): the z3 channel stays exact while the projection is active (u uses r),
+    the step-2 term is all that is left."""
+    coeffs = bs.KnownCoefficients.from_plant(**RIG)
+    gains = bs.BacksteppingGains(gamma=1e-3, beta=100.0, kappa=0.5)
+    block = BacksteppingLaw(coeffs, gains)
+    active = 0
+    for x, th, ref in _at_bounds(gains, 300, 2):
+        out = block.evaluate(x, th, ref)
+        u, z, r = out[0], out[1:4], out[6:8]
+        xdot = _plant(x, th, u, coeffs, gains)
+        sd = [Dual(v, dv) for v, dv in zip((*x, *th, *ref), (*xdot, *r, *ref[1:], 0.0), strict=True)]
+        od = block.evaluate(sd[:3], sd[3:5], sd[5:])
+        w = z[0] * od[1].b / coeffs.a1 + z[1] * od[2].b + z[2] * od[3].b
+        ta, tp = math.tanh(gains.a * x[1]), math.tanh(gains.b * (x[0] - gains.kappa * z[0]))
+        left = z[1] * (ta * (r[0] - out[4]) + tp / coeffs.a1 * (r[1] - out[5]))
+        want = (-(gains.c1 * z[0] ** 2 + gains.c2 * z[1] ** 2 + gains.c3 * z[2] ** 2)
+                - _kappa_term(x[0], ref[0], th[1], coeffs, gains) - left)
+        scale = abs(want) + abs(left) + abs(z[2]) * (abs(xdot[2]) + abs(coeffs.a4 * u)) + abs(z[1] * xdot[1])
+        assert abs(w - want) <= 1e-9 * scale
+        active += left != 0.0
+    assert active > 50  # the projection was active at many of them
+
+
+def test_prediction_is_rk4_of_the_design_model():
+    """predict_state, RK4 written out with model (10) in its stages, is fmu_common.ode.rk4 of the model, bit for bit."""
+    coeffs = bs.KnownCoefficients.from_plant(**RIG)
+    gains = bs.BacksteppingGains()
+    rng = np.random.default_rng(4)
+    for n in range(5):
+        x = (rng.uniform(-15, 15), rng.uniform(-0.06, 0.06), rng.uniform(-5, 5))
+        th, cmds = (rng.uniform(0, 0.03), rng.uniform(0, 50)), tuple(rng.uniform(-10, 10, n))
+        want = x
+        for u in cmds:
+            def rhs(x1, x2, x3, u=u, th=th):
+                s = x2 - th[0] * math.tanh(gains.a * x2)
+                f = th[1] * math.tanh(gains.b * x1)
+                return coeffs.a1 * s - f, x3, coeffs.a2 * s + f + coeffs.a4 * u - coeffs.a3 * (x1 + x3)
+
+            want = rk4(rhs, want, 1e-3)
+        assert bs.predict_state(x, th, cmds, 1e-3, coeffs, gains) == want
+
+
+def test_generated_law_imports_only_math():
+    """The FMU's copy of the law needs nothing but the standard library (no sympy at run time)."""
+    tree = ast.parse(open(generated_law.__file__).read())
+    imports = [node for node in ast.walk(tree) if isinstance(node, (ast.Import, ast.ImportFrom))]
+    assert [(type(i).__name__, getattr(i, "module", None), [a.name for a in i.names]) for i in imports] == [
+        ("ImportFrom", "math", ["tanh"])]
+
+
+@pytest.mark.slow
+def test_generated_law_is_the_derivation():
+    """generated_law.py is what generate_law makes of the derivation now, byte for byte (about 6 s)."""
+    from controller_fmu.backstepping.derivation import generate_law
+
+    assert generate_law.generate() == generate_law.TARGET.read_text(), (
+        "regenerate: python -m controller_fmu.backstepping.derivation.generate_law")
 
 
 def test_adaptation_keeps_the_estimates_in_their_box():
@@ -262,20 +443,16 @@ def test_adaptation_keeps_the_estimates_in_their_box():
         assert 0.0 <= theta[0] <= gains.theta1_max and theta[1] >= 0.0, theta
         at_bound |= {b for b in (0.0, gains.theta1_max) if theta[0] == b}
     assert at_bound == {0.0, gains.theta1_max}  # both bounds were reached: the test exercised them
-    # The corrected law's rate is projected the same way in the FMU loop.
-    coeffs = bs.KnownCoefficients.from_plant(**RIG)
-    gains = bs.BacksteppingGains()
-    for th1 in (0.0, gains.theta1_max):
-        out = bs.corrected_law(9.0, 0.05, 1.0, th1, 25.0, 10.0, 0.0, 0.0, 0.0, coeffs, gains)
-        r1, _ = bs.adaptation_rates(out, th1, 25.0, gains, u_max=math.inf)
-        assert 0.0 <= th1 + 1e-6 * r1 <= gains.theta1_max or r1 == 0.0
 
 
-def test_adaptation_frozen_while_saturated():
-    gains = bs.BacksteppingGains()
-    out = bs.ControlOutput(u=12.0, z1=1.0, z2=0.0, z3=0.0, dtheta1=0.5, dtheta2=-3.0)
-    assert bs.adaptation_rates(out, 0.01, 10.0, gains, u_max=10.0) == (0.0, 0.0)
-    assert bs.adaptation_rates(out, 0.01, 10.0, gains, u_max=20.0) == (0.5, -3.0)
+def test_adaptation_frozen_while_saturated_or_slow():
+    block = BacksteppingLaw(bs.KnownCoefficients.from_plant(**RIG), bs.BacksteppingGains(), u_max=10.0)
+    out, th, ref = (12.0, 1.0, 0.0, 0.0, 0.5, -3.0, 0.5, -3.0), (0.01, 10.0), Reference(10.0)
+    assert block.advance((5.0, 0.0, 0.0), th, ref, 0.01, out) == th  # |u| > u_max
+    assert block.advance((5.0, 0.0, 0.0), th, ref, 0.01, (9.0, *out[1:])) == (0.01 + 0.005, 10.0 - 0.03)
+    assert block.advance((0.5, 0.0, 0.0), th, ref, 0.01, (9.0, *out[1:])) == th  # |x1| < adapt_min_speed
+    paper = BacksteppingLaw(block.coeffs, block.gains, variant=PAPER, u_max=10.0)
+    assert paper.advance((0.5, 0.0, 0.0), th, ref, 0.01, out) == (0.01 + 0.005, 10.0 - 0.03)  # the printed law: never
 
 
 def test_law_finite_on_the_projection_box_and_singular_beyond():

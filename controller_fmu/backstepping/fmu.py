@@ -100,7 +100,7 @@ class BacksteppingController(DriveSlave):
                  "z3": ("omega2", "x2", "x3", "y_d", "dy_d", "d2y_d")}
         for name, unit, index in (("z1", "rad/s", 1), ("z2", "rad", 2), ("z3", "rad/s", 3)):
             self.add(name, causality="output", unit=unit, description=f"Backstepping error {name} [{unit}]",
-                     depends_on=reads[name], getter=lambda i=index: float(self._evaluate()[i]))
+                     depends_on=reads[name], getter=lambda i=index: self._evaluate()[i])
         self.add("V", causality="output", unit="1", depends_on=reads["z3"], getter=self._lyapunov,
                  description="Lyapunov function z1^2/(2a1) + z2^2/2 + z3^2/2 + xi1^2/(2gamma) + xi2^2/(2beta), "
                              "mixed units, xi from theta1_true and theta2_true")
@@ -126,13 +126,16 @@ class BacksteppingController(DriveSlave):
         return self.omega2, self.x2 - self.state.twist_trim, self.x3
 
     def _ref(self) -> Reference:
-        return Reference(self.y_d, self.dy_d, self.d2y_d, self.d3y_d)
+        # the reference's values as a tuple: a Reference to the block (it reads them by position)
+        return self.y_d, self.dy_d, self.d2y_d, self.d3y_d  # type: ignore[return-value]
 
-    def _evaluate(self) -> bs.ControlOutput:
+    def _evaluate(self) -> sampled.Evaluation:
         # One evaluation serves all outputs read for the same inputs and estimates (self.now, inlined).
         out = self._now.get("eval")
         if out is None:
-            out = self._now["eval"] = self.law().evaluate(self._x(), self.state.theta, self._ref())
+            st = self.state
+            out = self._now["eval"] = self.law().evaluate((self.omega2, self.x2 - st.twist_trim, self.x3), st.theta,
+                                                          self._ref())
         return out
 
     def _lyapunov(self) -> float:
@@ -140,13 +143,17 @@ class BacksteppingController(DriveSlave):
         out = self._evaluate()
         xi1 = self.theta1_true - self.state.theta[0]
         xi2 = self.theta2_true - self.state.theta[1]
-        return float(bs.lyapunov(out.z1, out.z2, out.z3, xi1, xi2, law.coeffs, law.gains))
+        return bs.lyapunov(out[1], out[2], out[3], xi1, xi2, law.coeffs, law.gains)
 
     def initialize(self) -> None:
         self.state = self.law().initial_state((self.theta1_0, self.theta2_0), self._x(), self._ref())
 
     def step(self, t: float, h: float) -> None:
-        # the law at the inputs is already there when the outputs z, V were read (one evaluation)
-        out = self._evaluate() if self.enable else None
-        self.state = self.law().step(self.state, self._x(), self._ref(), self.enable, self.u_applied, h,
-                                     self.track, out)
+        # the law at the inputs is already there when the outputs z, V were read (one evaluation);
+        # the cached evaluation and block read inline (no call on the way when they are there)
+        enable, st = self.enable, self.state
+        out = (self._now.get("eval") or self._evaluate()) if enable else None
+        law = self.__dict__.get("_cache_law") or self.law()
+        self.state = law.step(st, (self.omega2, self.x2 - st.twist_trim, self.x3),
+                              (self.y_d, self.dy_d, self.d2y_d, self.d3y_d),  # type: ignore[arg-type]
+                              enable, self.u_applied, h, self.track, out)

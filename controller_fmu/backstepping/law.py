@@ -18,31 +18,26 @@ Two laws are provided:
   tuning functions (Krstić, Kanellakopoulos, Kokotović) that gives
   V' <= -c1 z1² - c2 z2² - c3 z3² on model (10) for the paper's Lyapunov function (see
   :func:`lyapunov`; equality for κ = 0), as long as the parameter projection is inactive.
+  It is evaluated by :mod:`.generated_law`, generated from the symbolic derivation that
+  proves it (``derivation/generate_law.py``).
 * :func:`paper_law` -- the printed control law (38) and adaptation law (41), kept
   for comparison; it does *not* satisfy the Lyapunov identity (see README.md).
 
-Everything here is written with :func:`tanh` and plain arithmetic (the only
-comparisons, in the projection, look at real parts) so that the laws accept
-complex arguments; the tests use this for complex-step differentiation along the
-dynamics.
+Both laws are plain arithmetic and the module global ``tanh`` (here and in
+:mod:`.generated_law`): the tests rebind it to evaluate the laws on dual numbers, for exact
+derivatives along the dynamics.
 
 Only the standard library and :mod:`fmu_common` are imported: this module is bundled into an FMU.
 """
 
-import cmath
-import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from math import tanh
 from typing import NamedTuple
 
 from fmu_common import rig, rules
-from fmu_common.ode import rk4
 
-_INF = math.inf
-
-
-def tanh(x: float | complex) -> float | complex:
-    """tanh of a float or of a complex (complex-step tests)."""
-    return cmath.tanh(x) if isinstance(x, complex) else math.tanh(x)
+from . import generated_law
 
 
 @dataclass(frozen=True)
@@ -224,6 +219,41 @@ def validate_gains(gains: BacksteppingGains) -> None:
         raise ValueError(f"gains: {found[0]}")
 
 
+class CorrectedEvaluation(NamedTuple):
+    """The generated evaluation of the corrected law for one parameter set (:mod:`.generated_law`).
+
+    Attributes
+    ----------
+    varying : callable
+        ``law(x1, x2, x3, θ̂1, θ̂2, yd, ẏd, ÿd, y⃛d, k)`` -> (u, z1, z2, z3, dtheta1, dtheta2, r1, r2).
+    k_varying : tuple of float
+        Its parameter-only values.
+    constant : callable
+        The same for a constant reference (ẏd = ÿd = y⃛d = 0, folded in): ``law(x1, x2, x3, θ̂1, θ̂2, yd, k)``.
+    k_constant : tuple of float
+        Its parameter-only values.
+    """
+
+    varying: Callable[..., tuple[float, ...]]
+    k_varying: tuple[float, ...]
+    constant: Callable[..., tuple[float, ...]]
+    k_constant: tuple[float, ...]
+
+
+def corrected_evaluation(coeffs: KnownCoefficients, gains: BacksteppingGains) -> CorrectedEvaluation:
+    """The generated law's functions and their constants for these coefficients and gains, once per parameter set.
+
+    κ = 1 (the default) has functions of its own, with κ folded in (fewer operations).
+    """
+    p = (coeffs.a1, coeffs.a2, coeffs.a3, coeffs.a4, gains.c1, gains.c2, gains.c3, gains.gamma, gains.beta, gains.a,
+         gains.b, gains.kappa, gains.theta1_max)
+    if gains.kappa == 1.0:
+        return CorrectedEvaluation(generated_law.law_kappa1, generated_law.constants_kappa1(*p),
+                                   generated_law.law_kappa1_constant, generated_law.constants_kappa1_constant(*p))
+    return CorrectedEvaluation(generated_law.law, generated_law.constants(*p),
+                               generated_law.law_constant, generated_law.constants_constant(*p))
+
+
 def corrected_law(
     x1: float,
     x2: float,
@@ -236,8 +266,6 @@ def corrected_law(
     d3yd: float,
     coeffs: KnownCoefficients,
     gains: BacksteppingGains,
-    *,
-    projection: bool = True,
 ) -> ControlOutput:
     """Chain-rule-correct adaptive backstepping law (tuning functions) for model (10).
 
@@ -255,7 +283,7 @@ def corrected_law(
         w3 = (ta (a1 ∂α2/∂x1 − a2), tb (1 + ∂α2/∂x1)),      τ3 = τ2 + z3 w3
         θ̂' = Γ τ3
         a4 u = −c3 z3 − D z2 − [a2 (x2 − θ̂1 ta) + θ̂2 tb − a3 (x1 + x3)]
-               + ∂α2/∂x1 F1 + ∂α2/∂x2 x3 + ∂α2/∂θ̂ Γ τ3
+               + ∂α2/∂x1 F1 + ∂α2/∂x2 x3 + ∂α2/∂θ̂ Proj(Γ τ3)
                + ∂α2/∂yd ẏd + ∂α2/∂ẏd ÿd + ∂α2/∂ÿd y⃛d
                + z2 ∂α1/∂θ̂ Γ w3
 
@@ -266,8 +294,19 @@ def corrected_law(
         V' = −c1 z1² − c2 z2² − c3 z3² − θ2 z1 [tanh(b x1) − tanh(b v)] / a1
 
     The last term is <= 0 for κ in [0, 1] and θ2 >= 0 (tanh increases and x1 − v = κ z1),
-    so V' <= −Σ ci zi²; κ = 0 gives V' = −Σ ci zi² exactly. The partial derivatives of α2
-    are evaluated analytically by the chain rule through the intermediate quantities.
+    so V' <= −Σ ci zi²; κ = 0 gives V' = −Σ ci zi² exactly.
+
+    The term ∂α2/∂θ̂ θ̂' of u uses the *applied* rate Proj(Γτ3) (:func:`project_rate` onto
+    θ̂1 in [0, theta1_max], θ̂2 >= 0) instead of Γτ3: this keeps the z3-channel cancellation exact
+    while a bound is active (τ3 does not depend on u, so the projected rate is known before u);
+    the only uncancelled term left is −z2 ∂α1/∂θ̂ (Proj(Γτ3) − Γτ3). Identical to Γτ3 while no
+    bound is active. Without it, θ̂1 stuck at 0 with an outward update can stall the loop with z ≠ 0.
+
+    The law is evaluated by :mod:`.generated_law`, generated from
+    ``derivation.derive_backstepping.corrected_design`` (no hand-written partial derivatives):
+    the function :func:`corrected_evaluation` gives for these gains. This wrapper computes the
+    constants at each call: the FMU's block keeps them per parameter set and calls the
+    generated law itself (:class:`.sampled.BacksteppingLaw`).
 
     Parameters
     ----------
@@ -278,8 +317,8 @@ def corrected_law(
     x3 : float
         Speed difference ω1 - ω2 [rad/s].
     theta1_hat : float
-        Estimate of θ1 = δ [rad]; must satisfy 1 - a θ̂1 > 0 (keep it in
-        [0, theta1_max] with :func:`project_theta1`).
+        Estimate of θ1 = δ [rad]; must satisfy 1 - a θ̂1 > 0 (the projection keeps it in
+        [0, theta1_max]).
     theta2_hat : float
         Estimate of θ2 = α/J2 [rad/s²].
     yd, dyd, d2yd, d3yd : float
@@ -288,14 +327,6 @@ def corrected_law(
     coeffs : KnownCoefficients
     gains : BacksteppingGains
         Including κ (``kappa``).
-    projection : bool, optional
-        If True (default), the term ∂α2/∂θ̂ θ̂' in u uses the *applied* rate
-        Proj(Γτ3) (:func:`project_theta1`, :func:`project_theta2`) instead of
-        Γτ3. This keeps the z3-channel cancellation exact while a bound is
-        active (τ3 does not depend on u, so the projected rate is known before
-        u); the only uncancelled term left is -z2 ∂α1/∂θ̂ (Proj(Γτ3) - Γτ3).
-        Identical to False while no bound is active. Without it, θ̂1 stuck at
-        0 with an outward update can stall the loop with z ≠ 0.
 
     Returns
     -------
@@ -303,106 +334,8 @@ def corrected_law(
         Raw (unsaturated) u [V], errors z1..z3 and the unprojected adaptation
         rates Γτ3.
     """
-    a1, a2, a3, a4 = coeffs.a1, coeffs.a2, coeffs.a3, coeffs.a4
-    c1, c2, c3 = gains.c1, gains.c2, gains.c3
-    gam, bet = gains.gamma, gains.beta
-    a, b, kappa = gains.a, gains.b, gains.kappa
-    k1 = 1.0 - kappa
-    th1, th2 = theta1_hat, theta2_hat
-
-    z1 = x1 - yd
-    ax2, bx1, bv = a * x2, b * x1, b * (x1 - kappa * z1)
-    if type(ax2) is float and type(bx1) is float and type(bv) is float:  # the FMU's case: no wrapper calls
-        ta, tb, tp = math.tanh(ax2), math.tanh(bx1), math.tanh(bv)
-    else:  # complex-step evaluation (tests)
-        ta, tb, tp = tanh(ax2), tanh(bx1), tanh(bv)
-    sa = 1.0 - ta * ta  # sech²(a x2)
-    sb = 1.0 - tb * tb  # sech²(b x1)
-    # tp = tanh(b v), v = x1 − κ z1: the step-1 friction regressor
-    sp = 1.0 - tp * tp
-
-    # Step 1: α1 cancels the θ̂-part of z1' (with the regressor tp) and adds the ẏd feed-forward.
-    alpha1 = -c1 * z1 + th1 * ta + th2 * tp / a1 + dyd / a1
-    z2 = x2 - alpha1
-    al1_x1 = -c1 + k1 * b * th2 * sp / a1
-    al1_yd = c1 + kappa * b * th2 * sp / a1
-    al1_t1 = ta
-    al1_t2 = tp / a1
-    # α1 depends on x2 through θ̂1 tanh(a x2): x3 enters z2' with factor D.
-    d = 1.0 - a * th1 * sa
-    f1 = a1 * (x2 - th1 * ta) - th2 * tb
-
-    # Tuning functions: τ2 = τ1 + z2 ∂α1/∂x1 (a1 ta, tb).
-    g = z2 * al1_x1
-    tau21 = ta * (a1 * g - z1)
-    tau22 = tb * g - z1 * tp / a1
-
-    # Step 2.
-    n2 = (-c2 * z2 - z1 + al1_x1 * f1 + al1_t1 * gam * tau21 + al1_t2 * bet * tau22
-          + al1_yd * dyd + d2yd / a1)
-    alpha2 = n2 / d
-    z3 = x3 - alpha2
-
-    # Partials of α2 = n2/D by the chain rule through its ingredients, one per variable (a
-    # forward-mode pass with the zero terms of that seed left out). A change dg of
-    # g = z2 ∂α1/∂x1 enters n2 through Γ dτ2 as K·dg:
-    K = gam * a1 * ta * ta + bet * tp * tb / a1
-    # ∂/∂x1
-    dtb = b * sb
-    dtp = k1 * b * sp
-    dsp = -2.0 * tp * dtp
-    dal1x1 = k1 * b * th2 * dsp / a1
-    dz2 = c1 - th2 * dtp / a1
-    dg = dz2 * al1_x1 + z2 * dal1x1
-    al2_x1 = (-c2 * dz2 - 1.0 + dal1x1 * f1 - al1_x1 * th2 * dtb + dg * K - gam * ta * ta
-              + bet * (dtp * tau22 + tp * (dtb * g - (tp + z1 * dtp) / a1)) / a1
-              + kappa * b * th2 * dsp / a1 * dyd) / d
-    # ∂/∂x2
-    dta = a * sa
-    dz2 = 1.0 - th1 * dta
-    dg = dz2 * al1_x1
-    al2_x2 = (-c2 * dz2 + al1_x1 * a1 * dz2 + gam * dta * (tau21 + ta * (a1 * g - z1)) + dg * K
-              - alpha2 * 2.0 * a * th1 * ta * dta) / d
-    # ∂/∂θ̂1
-    dg = -ta * al1_x1
-    al2_t1 = (c2 * ta - al1_x1 * a1 * ta + dg * K + alpha2 * a * sa) / d
-    # ∂/∂θ̂2
-    dal1x1 = k1 * b * sp / a1
-    dz2 = -tp / a1
-    dg = dz2 * al1_x1 + z2 * dal1x1
-    al2_t2 = (-c2 * dz2 + dal1x1 * f1 - al1_x1 * tb + dg * K + kappa * b * sp / a1 * dyd) / d
-    # ∂/∂yd
-    dtp = kappa * b * sp
-    dsp = -2.0 * tp * dtp
-    dal1x1 = k1 * b * th2 * dsp / a1
-    dz2 = -(c1 + th2 * dtp / a1)
-    dg = dz2 * al1_x1 + z2 * dal1x1
-    al2_yd = (-c2 * dz2 + 1.0 + dal1x1 * f1 + dg * K + gam * ta * ta
-              + bet * (dtp * tau22 + tp * (tp - z1 * dtp) / a1) / a1 + kappa * b * th2 * dsp / a1 * dyd) / d
-    # ∂/∂ẏd
-    dz2 = -1.0 / a1
-    al2_dyd = (-c2 * dz2 + dz2 * al1_x1 * K + al1_yd) / d
-    al2_d2yd = 1.0 / (a1 * d)
-
-    # Step 3: θ re-enters through ∂α2/∂x1·x1', hence the α2_x1 terms in w3.
-    w31 = ta * (a1 * al2_x1 - a2)
-    w32 = tb * (1.0 + al2_x1)
-    dtheta1 = gam * (tau21 + z3 * w31)
-    dtheta2 = bet * (tau22 + z3 * w32)
-
-    if projection:
-        # The plant of θ̂ integrates the projected rate, so cancel that one.
-        r1 = project_rate(th1, dtheta1, 0.0, gains.theta1_max)  # project_theta1, one call less
-        r2 = project_rate(th2, dtheta2, 0.0, _INF)  # project_theta2
-    else:
-        r1, r2 = dtheta1, dtheta2
-
-    f3 = a2 * (x2 - th1 * ta) + th2 * tb - a3 * (x1 + x3)
-    alpha2_dot = (al2_x1 * f1 + al2_x2 * x3 + al2_t1 * r1 + al2_t2 * r2
-                  + al2_yd * dyd + al2_dyd * d2yd + al2_d2yd * d3yd)
-    # Last term: KKK cross term cancelling -z2 ∂α1/∂θ̂ Γ (τ3 - τ2) left from step 2.
-    v = -c3 * z3 - d * z2 - f3 + alpha2_dot + z2 * (al1_t1 * gam * w31 + al1_t2 * bet * w32)
-    return ControlOutput(v / a4, z1, z2, z3, dtheta1, dtheta2)
+    ev = corrected_evaluation(coeffs, gains)
+    return ControlOutput(*ev.varying(x1, x2, x3, theta1_hat, theta2_hat, yd, dyd, d2yd, d3yd, ev.k_varying)[:6])
 
 
 def predict_state(x: tuple[float, float, float], theta_hat: tuple[float, float], commands: tuple[float, ...],
@@ -410,20 +343,31 @@ def predict_state(x: tuple[float, float, float], theta_hat: tuple[float, float],
     """State of the design model (10) with the estimates θ̂ after ``len(commands)`` steps of ``h`` [s].
 
     One classical RK4 step per command [V], each held over its step, oldest first. Returns
-    (x1 [rad/s], x2 [rad], x3 [rad/s]).
+    (x1 [rad/s], x2 [rad], x3 [rad/s]). The steps are :func:`fmu_common.ode.rk4`'s textbook
+    form with model (10) written into each stage (no call per stage), the same arithmetic.
     """
     a1, a2, a3, a4 = coeffs.a1, coeffs.a2, coeffs.a3, coeffs.a4
     a, b = gains.a, gains.b
     t1, t2 = theta_hat
-    th = math.tanh
+    x1, x2, x3 = x
+    half, sixth = 0.5 * h, h / 6.0
     for u in commands:
-        def rhs(x1: float, x2: float, x3: float, u: float = u) -> tuple[float, float, float]:
-            s = x2 - t1 * th(a * x2)
-            f = t2 * th(b * x1)
-            return a1 * s - f, x3, a2 * s + f + a4 * u - a3 * (x1 + x3)
-
-        x = rk4(rhs, x, h)  # type: ignore[assignment]
-    return x
+        bu = a4 * u
+        s, f = x2 - t1 * tanh(a * x2), t2 * tanh(b * x1)
+        p1, q1, r1 = a1 * s - f, x3, a2 * s + f + bu - a3 * (x1 + x3)
+        y1, y2, y3 = x1 + half * p1, x2 + half * q1, x3 + half * r1
+        s, f = y2 - t1 * tanh(a * y2), t2 * tanh(b * y1)
+        p2, q2, r2 = a1 * s - f, y3, a2 * s + f + bu - a3 * (y1 + y3)
+        y1, y2, y3 = x1 + half * p2, x2 + half * q2, x3 + half * r2
+        s, f = y2 - t1 * tanh(a * y2), t2 * tanh(b * y1)
+        p3, q3, r3 = a1 * s - f, y3, a2 * s + f + bu - a3 * (y1 + y3)
+        y1, y2, y3 = x1 + h * p3, x2 + h * q3, x3 + h * r3
+        s, f = y2 - t1 * tanh(a * y2), t2 * tanh(b * y1)
+        p4, q4, r4 = a1 * s - f, y3, a2 * s + f + bu - a3 * (y1 + y3)
+        x1 = x1 + sixth * (p1 + 2.0 * p2 + 2.0 * p3 + p4)
+        x2 = x2 + sixth * (q1 + 2.0 * q2 + 2.0 * q3 + q4)
+        x3 = x3 + sixth * (r1 + 2.0 * r2 + 2.0 * r3 + r4)
+    return x1, x2, x3
 
 
 def paper_law(
@@ -568,9 +512,10 @@ def project_rate(theta_hat: float, dtheta: float, lower: float, upper: float) ->
     The update is zeroed when the estimate is at (or beyond) a bound and the
     update points outward; otherwise it is passed unchanged. If the true
     parameter lies in [lower, upper] this never increases ξᵀΓ⁻¹ξ, so it keeps
-    the estimate bounded. While it is active, :func:`corrected_law` (with
-    ``projection=True``) cancels the projected rate in u, so the z3 channel stays
-    exact; the one term left uncancelled is -z2 ∂α1/∂θ̂ (Proj(Γτ3) - Γτ3).
+    the estimate bounded. While it is active, :func:`corrected_law` cancels the projected
+    rate in u, so the z3 channel stays exact; the one term left uncancelled is
+    -z2 ∂α1/∂θ̂ (Proj(Γτ3) - Γτ3). The generated law applies it to Γτ3 (its r1, r2), with
+    the bounds [0, theta1_max] for θ̂1 and [0, ∞) for θ̂2.
 
     Parameters
     ----------
@@ -586,103 +531,8 @@ def project_rate(theta_hat: float, dtheta: float, lower: float, upper: float) ->
     float
         Projected update rate.
     """
-    # .real: lets complex-step evaluation pass through while no bound is active.
-    if theta_hat.real <= lower and dtheta.real < 0.0:
+    if theta_hat <= lower and dtheta < 0.0:
         return 0.0
-    if theta_hat.real >= upper and dtheta.real > 0.0:
+    if theta_hat >= upper and dtheta > 0.0:
         return 0.0
     return dtheta
-
-
-def project_theta1(theta1_hat: float, dtheta1: float, theta1_max: float) -> float:
-    """Project the θ̂1 update onto [0, theta1_max].
-
-    Keeping a·θ̂1 <= a·theta1_max < 1 keeps D = 1 - a θ̂1 sech²(a x2) >= 1 - a·theta1_max
-    > 0, so α2 (which divides by D) stays defined.
-
-    Parameters
-    ----------
-    theta1_hat : float
-        Current estimate of δ [rad].
-    dtheta1 : float
-        Unprojected rate [rad/s].
-    theta1_max : float
-        Upper bound [rad].
-
-    Returns
-    -------
-    float
-        Projected rate [rad/s].
-    """
-    return project_rate(theta1_hat, dtheta1, 0.0, theta1_max)
-
-
-def project_theta2(theta2_hat: float, dtheta2: float) -> float:
-    """Project the θ̂2 update onto [0, ∞) (Coulomb friction is dissipative).
-
-    Parameters
-    ----------
-    theta2_hat : float
-        Current estimate of α/J2 [rad/s²].
-    dtheta2 : float
-        Unprojected rate [rad/s³].
-
-    Returns
-    -------
-    float
-        Projected rate [rad/s³].
-    """
-    return project_rate(theta2_hat, dtheta2, 0.0, math.inf)
-
-
-def clamp(value: float, lower: float, upper: float) -> float:
-    """Clamp ``value`` into [lower, upper].
-
-    Used after a discrete integration step of an estimate: forward Euler can step
-    slightly past a bound even with a projected rate.
-
-    Parameters
-    ----------
-    value, lower, upper : float
-
-    Returns
-    -------
-    float
-    """
-    return min(max(value, lower), upper)
-
-
-def adaptation_rates(
-    out: ControlOutput,
-    theta1_hat: float,
-    theta2_hat: float,
-    gains: BacksteppingGains,
-    u_max: float,
-) -> tuple[float, float]:
-    """Applied estimate rates: frozen while saturated, then projected.
-
-    While |u| > u_max the plant does not receive the designed u, so the
-    Lyapunov identity behind Γτ3 is void and adapting would integrate errors
-    caused by the actuator limit (parameter wind-up); adaptation is frozen.
-
-    Parameters
-    ----------
-    out : ControlOutput
-        Output of :func:`corrected_law` (or :func:`paper_law`).
-    theta1_hat, theta2_hat : float
-        Current estimates [rad, rad/s²].
-    gains : BacksteppingGains
-    u_max : float
-        Command limit [V].
-
-    Returns
-    -------
-    tuple of float
-        (dθ̂1/dt [rad/s], dθ̂2/dt [rad/s³]).
-    """
-    if abs(out.u) > u_max:
-        return 0.0, 0.0
-    return (
-        project_rate(theta1_hat, float(out.dtheta1), 0.0, gains.theta1_max),  # project_theta1
-        project_rate(theta2_hat, float(out.dtheta2), 0.0, _INF),  # project_theta2
-    )

@@ -37,8 +37,8 @@ continuous-time Lyapunov proof: README.md has what they do, measured.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from math import tanh
 from typing import NamedTuple
 
 from fmu_common import rig, rules
@@ -46,6 +46,7 @@ from fmu_common import rig, rules
 from . import law as bs
 
 CORRECTED, PAPER = 0, 1
+_tuple_new = tuple.__new__  # a NamedTuple made without its Python-level __new__ (the hot path)
 #: Largest switch lag looked for [steps]; Gauss-Seidel gives 0, Jacobi 1.
 MAX_LAG = 3
 
@@ -64,6 +65,11 @@ CONSTRAINTS = (
 )
 
 
+#: One evaluation of a law: (u [V] unsaturated, z1, z2, z3, dtheta1, dtheta2 before projection, r1, r2 the
+#: rates applied: the corrected variant's projection of dtheta, the paper's dtheta as printed).
+Evaluation = tuple[float, float, float, float, float, float, float, float]
+
+
 class Reference(NamedTuple):
     """Reference y_d [rad/s] and its derivatives [rad/s², rad/s³, rad/s⁴]."""
 
@@ -78,6 +84,8 @@ def reference_ahead(ref: Reference, tau: float) -> Reference:
     if tau == 0.0:
         return ref
     y, d1, d2, d3 = ref
+    if not (d1 or d2 or d3):  # a constant reference: itself (what the polynomial gives, exactly)
+        return ref
     return Reference(y + tau * (d1 + tau * (0.5 * d2 + tau * d3 / 6.0)),
                      d1 + tau * (d2 + 0.5 * tau * d3), d2 + tau * d3, d3)
 
@@ -140,27 +148,38 @@ class BacksteppingLaw:
     loop_delay: int = 0
     adapt_min_speed: float = 1.0
     twist_trim_time: float = 0.0
+    #: The corrected law's generated functions and constants (:func:`.law.corrected_evaluation`).
+    corrected: bs.CorrectedEvaluation = field(init=False, repr=False, compare=False)
 
-    def evaluate(self, x: tuple[float, float, float], theta: tuple[float, float], ref: Reference) -> bs.ControlOutput:
-        """The law at state ``x = (x1, x2, x3)`` and estimates ``theta``, unsaturated."""
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "corrected", bs.corrected_evaluation(self.coeffs, self.gains))
+
+    def evaluate(self, x: tuple[float, float, float], theta: tuple[float, float], ref: Reference) -> Evaluation:
+        """The law at state ``x = (x1, x2, x3)``, estimates ``theta`` and reference ``ref``, unsaturated."""
+        x1, x2, x3 = x
         if self.variant == PAPER:
-            return bs.paper_law(*x, *theta, ref.yd, self.coeffs, self.gains, reading=self.reading)
-        return bs.corrected_law(*x, *theta, *ref, self.coeffs, self.gains, projection=True)
+            out = bs.paper_law(x1, x2, x3, theta[0], theta[1], ref[0], self.coeffs, self.gains, self.reading)
+            return (*out, out[4], out[5])
+        ev = self.corrected
+        return ev.varying(x1, x2, x3, theta[0], theta[1], ref[0], ref[1], ref[2], ref[3], ev.k_varying)
 
-    def command(self, out: bs.ControlOutput) -> float:
-        """The applied command: ``u`` limited to ±u_max [V]."""
-        return min(max(float(out.u), -self.u_max), self.u_max)
+    def command_at(self, x: tuple[float, float, float], theta: tuple[float, float], ref: Reference) -> float:
+        """The command at state ``x``: the law's u there, limited to ±u_max [V].
 
-    def rates(self, x: tuple[float, float, float], theta: tuple[float, float],
-              out: bs.ControlOutput) -> tuple[float, float]:
-        """dθ̂/dt as applied, from ``out`` (the law at x, θ̂): projected, frozen while saturated or slow."""
-        if self.variant == PAPER:
-            return float(out.dtheta1), float(out.dtheta2)
-        if abs(x[0]) < self.adapt_min_speed:
-            return 0.0, 0.0
-        return bs.adaptation_rates(out, *theta, self.gains, self.u_max)
+        For a constant reference the corrected law is the generated function for one (ẏd = ÿd =
+        y⃛d = 0 folded in: fewer operations, the same u to rounding). The command has no direct
+        feedthrough, so it may follow any input; :meth:`evaluate`, which the monitoring outputs
+        read, keeps the general function, whose z1, z2, z3 read exactly the inputs they declare.
+        """
+        if self.variant == CORRECTED and not (ref[1] or ref[2] or ref[3]):
+            ev = self.corrected
+            u = ev.constant(x[0], x[1], x[2], theta[0], theta[1], ref[0], ev.k_constant)[0]
+        else:
+            u = self.evaluate(x, theta, ref)[0]
+        u_max = self.u_max
+        return u_max if u > u_max else -u_max if u < -u_max else u
 
-    def trim_rate(self, x: tuple[float, float, float], out: bs.ControlOutput) -> float:
+    def trim_rate(self, x: tuple[float, float, float], out: Evaluation) -> float:
         """db̂/dt [rad/s] of the twist trim at ``x`` (twist already trimmed) with ``out`` the law there.
 
         −(c1/T_i)·z1: an integral of the speed error in the twist the law reads, so that a
@@ -168,9 +187,9 @@ class BacksteppingLaw:
         0 without a trim, and frozen where the adaptation is (|x1| below ``adapt_min_speed``,
         |u| > u_max).
         """
-        if self.twist_trim_time <= 0.0 or abs(x[0]) < self.adapt_min_speed or abs(float(out.u)) > self.u_max:
+        if self.twist_trim_time <= 0.0 or abs(x[0]) < self.adapt_min_speed or abs(out[0]) > self.u_max:
             return 0.0
-        return -self.gains.c1 / self.twist_trim_time * float(out.z1)
+        return -self.gains.c1 / self.twist_trim_time * out[1]
 
     def tracked_estimates(self, x: tuple[float, float, float], theta: tuple[float, float], ref: Reference,
                           u_applied: float) -> tuple[float, float]:
@@ -184,31 +203,44 @@ class BacksteppingLaw:
         """
         c, a, b = self.coeffs, self.gains.a, self.gains.b
         x1, x2, x3 = x
-        S = (ref.dyd + c.a3 * (x1 + x3) - c.a4 * u_applied) / (c.a1 + c.a2)
-        ta, tb = math.tanh(a * x2), math.tanh(b * x1)
+        dyd = ref[1]
+        S = (dyd + c.a3 * (x1 + x3) - c.a4 * u_applied) / (c.a1 + c.a2)
+        ta, tb = tanh(a * x2), tanh(b * x1)
         t1, t2 = theta
         if abs(ta) >= 0.5:
             t1 = (x2 - S) / ta
         if abs(tb) >= 0.5:
-            t2 = (c.a1 * S - ref.dyd) / tb
-        if self.variant == CORRECTED:
-            t1, t2 = bs.clamp(t1, 0.0, self.gains.theta1_max), max(t2, 0.0)
+            t2 = (c.a1 * S - dyd) / tb
+        if self.variant == CORRECTED:  # clamped onto the bounds
+            t1 = 0.0 if t1 < 0.0 else t1
+            t1 = self.gains.theta1_max if t1 > self.gains.theta1_max else t1
+            t2 = 0.0 if t2 < 0.0 else t2
         return t1, t2
 
     def advance(self, x: tuple[float, float, float], theta: tuple[float, float], ref: Reference, h: float,
-                out: bs.ControlOutput | None = None) -> tuple[float, float]:
+                out: Evaluation | None = None) -> tuple[float, float]:
         """Estimates after ``h`` seconds with ``x`` and ``ref`` held: one Euler step of the applied rate.
 
-        ``out`` is the law at (x, θ̂, ref) when the caller has it already. With the default
-        (slow) adaptation gains Euler differs from classical RK4 over the step by < 1e-6 rad in
-        θ̂1 and < 0.02 rad/s² in θ̂2 over a 20 s tracking run (< 2e-4 V in u).
+        The applied rate is the law's r: the paper's dθ̂ as printed; the corrected variant's
+        projected Γτ3, frozen (0) while |x1| < ``adapt_min_speed`` or |u| > u_max: while
+        saturated the plant does not receive the designed u, the Lyapunov identity behind Γτ3 is
+        void, and adapting would integrate what the limit causes (wind-up). ``out`` is the law at
+        (x, θ̂, ref) when the caller has it already. With the default (slow) adaptation gains
+        Euler differs from classical RK4 over the step by < 1e-6 rad in θ̂1 and < 0.02 rad/s² in
+        θ̂2 over a 20 s tracking run (< 2e-4 V in u).
         """
-        r1, r2 = self.rates(x, theta, out or self.evaluate(x, theta, ref))
-        t1, t2 = theta[0] + h * r1, theta[1] + h * r2
-        if self.variant == CORRECTED:
-            # a projected rate can still step past a bound
-            t1, t2 = bs.clamp(t1, 0.0, self.gains.theta1_max), max(t2, 0.0)
-        if not (math.isfinite(t1) and math.isfinite(t2)):
+        if out is None:
+            out = self.evaluate(x, theta, ref)
+        t1, t2 = theta
+        if self.variant == PAPER:
+            t1, t2 = t1 + h * out[6], t2 + h * out[7]
+        elif not (abs(x[0]) < self.adapt_min_speed or abs(out[0]) > self.u_max):
+            t1, t2 = t1 + h * out[6], t2 + h * out[7]
+            # a projected rate can still step past a bound: clamp
+            t1 = 0.0 if t1 < 0.0 else t1
+            t1 = self.gains.theta1_max if t1 > self.gains.theta1_max else t1
+            t2 = 0.0 if t2 < 0.0 else t2
+        if not (t1 - t1 == 0.0 and t2 - t2 == 0.0):  # NaN for ±inf and NaN
             raise ValueError(f"the estimates became non-finite (theta1_hat = {t1!r}, theta2_hat = {t2!r})")
         return t1, t2
 
@@ -216,7 +248,7 @@ class BacksteppingLaw:
     def initial_state(self, theta0: tuple[float, float], x: tuple[float, float, float],
                       ref: Reference) -> SampledState:
         """State at initialization: u_a(t0) is the law at the initial inputs (no prediction yet)."""
-        u0 = self.command(self.evaluate(x, theta0, ref))
+        u0 = self.command_at(x, theta0, ref)
         n = MAX_LAG + self.loop_delay + 2
         return SampledState((float(theta0[0]), float(theta0[1])), (u0,) * n, (u0,) * n, 0, False)
 
@@ -228,14 +260,14 @@ class BacksteppingLaw:
         ``u_applied`` of step k+j for j <= 0, and this block's output o_(k+j−ℓ) otherwise (and
         also for j <= 0 when ``trust_applied`` is false).
         """
-        cmds = []
-        for i in range(1 + lag + self.loop_delay):
-            j = i - self.loop_delay
-            cmds.append(applied[-j] if (j <= 0 and trust_applied) else st.outputs[lag - j])
-        return tuple(cmds)
+        n = self.loop_delay
+        if not trust_applied:
+            return st.outputs[lag + n::-1]
+        # i = 0 .. N: applied[N - i]; then o_(k+j-ℓ), j = 1 .. ℓ: outputs[ℓ - j]
+        return applied[n::-1] + st.outputs[lag - 1::-1] if lag else applied[n::-1]
 
     def step(self, st: SampledState, x: tuple[float, float, float], ref: Reference, enable: bool,
-             u_applied: float, h: float, track: bool = True, out: bs.ControlOutput | None = None) -> SampledState:
+             u_applied: float, h: float, track: bool = True, out: Evaluation | None = None) -> SampledState:
         """The block's doStep(t_k, h): the lag, the estimates and the output for t_k+1.
 
         Parameters
@@ -254,7 +286,7 @@ class BacksteppingLaw:
             Communication step [s].
         track : bool
             While disabled: track the estimates (True) or hold them.
-        out : ControlOutput, optional
+        out : Evaluation, optional
             The law at (x, st.theta, ref), if the caller has it.
 
         Returns
@@ -262,17 +294,19 @@ class BacksteppingLaw:
         SampledState
             State at t_k+1.
         """
-        applied = (float(u_applied),) + st.applied[:-1]
+        applied = (u_applied,) + st.applied[:-1]
         lag, known = st.lag, st.lag_known
         trim = st.twist_trim
         if enable:
-            recent = st.outputs[:MAX_LAG + 1]
-            # tuple.count and index match by identity or ==: the same as == for all but NaN
-            if u_applied == u_applied and recent.count(u_applied) == 1:
-                lag, known = recent.index(u_applied), True
-            out = out or self.evaluate(x, st.theta, ref)
+            if not (known and u_applied == st.outputs[lag]):  # a match where it is expected changes nothing
+                recent = st.outputs[:MAX_LAG + 1]
+                # tuple.count and index match by identity or ==: the same as == for all but NaN
+                if u_applied == u_applied and recent.count(u_applied) == 1:
+                    lag, known = recent.index(u_applied), True
+            if out is None:
+                out = self.evaluate(x, st.theta, ref)
             theta = self.advance(x, st.theta, ref, h, out)
-            rate = self.trim_rate(x, out)
+            rate = self.trim_rate(x, out) if self.twist_trim_time > 0.0 else 0.0
             if rate:
                 trim = st.twist_trim + h * rate
                 x = (x[0], x[1] - h * rate, x[2])
@@ -282,5 +316,7 @@ class BacksteppingLaw:
             theta = st.theta
         cmds = self.plant_commands(st, applied, lag, known or not enable)
         x_pred = bs.predict_state(x, theta, cmds, h, self.coeffs, self.gains)
-        u_next = self.command(self.evaluate(x_pred, theta, reference_ahead(ref, len(cmds) * h)))
-        return SampledState(theta, (u_next,) + st.outputs[:-1], applied, lag, known, trim)
+        if ref[1] or ref[2] or ref[3]:  # else constant: its own value ahead
+            ref = reference_ahead(ref, len(cmds) * h)
+        u_next = self.command_at(x_pred, theta, ref)
+        return _tuple_new(SampledState, (theta, (u_next,) + st.outputs[:-1], applied, lag, known, trim))

@@ -34,6 +34,11 @@ u = sp.Symbol("u", real=True)
 Ta, Tb, Tp = sp.symbols("T_a T_b T_p", real=True)
 #: v = x1 - κ z1: the argument of the step-1 friction regressor.
 V_ARG = x1 - kappa * (x1 - yd)
+#: The estimates' rates θ̂' as symbols (``corrected_design(codegen=True)``: the applied, projected rates).
+RATES = sp.symbols("dtheta1_hat dtheta2_hat", real=True)
+#: What α2 depends on (it does not depend on x3), and α2 as an undefined function of them.
+ALPHA2_ARGS = (x1, x2, th1h, th2h, yd, dyd, d2yd)
+ALPHA2 = sp.Function("alpha2")(*ALPHA2_ARGS)
 
 X = (x1, x2, x3)
 THETA_HAT = (th1h, th2h)
@@ -79,8 +84,18 @@ def to_poly_vars(expr: sp.Expr) -> sp.Expr:
 
 
 @functools.cache
-def corrected_design() -> dict[str, sp.Expr]:
+def corrected_design(codegen: bool = False) -> dict[str, sp.Expr]:
     """Derive the corrected adaptive backstepping law symbolically.
+
+    Parameters
+    ----------
+    codegen : bool
+        False (default): the design the Lyapunov proof checks, θ̂' = Γτ3 everywhere. True: the
+        form the runtime code is generated from (``generate_law.py``): in step 3, α2 is the
+        undefined function :data:`ALPHA2` and θ̂' stays the symbols :data:`RATES`, the applied
+        (projected) rates, so ``z3``, ``tau3``, ``dtheta`` and ``u`` are written in α2, its
+        partial derivatives and those rates; ``alpha2`` is the explicit expression. Substituting
+        it for :data:`ALPHA2` and Γτ3 for :data:`RATES` gives the default design.
 
     Returns
     -------
@@ -88,7 +103,7 @@ def corrected_design() -> dict[str, sp.Expr]:
         Expressions ``z1, alpha1, z2, D, tau1, tau2, alpha2, z3, tau3, dtheta, u``
         (tau*, dtheta as 2-tuples) in terms of x, θ̂, yd.. d3yd, a1..a4 and gains.
     """
-    thdot_sym = sp.symbols("dtheta1_hat dtheta2_hat", real=True)
+    thdot_sym = RATES
     f_true = plant_rhs(THETA, u)
 
     # Step 1: (1/a1) z1 z1' with θ = θ̂ must equal -c1 z1² + z1 z2, z2 = x2 - α1; the
@@ -115,16 +130,16 @@ def corrected_design() -> dict[str, sp.Expr]:
     dz2_dthdot = tuple(sp.diff(z2dot, t) for t in thdot_sym)
 
     # Step 3.
-    z3 = x3 - alpha2
+    z3 = x3 - (ALPHA2 if codegen else alpha2)
     z3dot = total_derivative(z3, f_true, thdot_sym)
     w3 = regressor(z3dot)
     tau3 = tuple(t + z3 * w for t, w in zip(tau2, w3, strict=True))
     dtheta = (gam * tau3[0], bet * tau3[1])
-    z3dot_ce = at_estimate(z3dot).subs(
-        {thdot_sym[0]: dtheta[0], thdot_sym[1]: dtheta[1]}, simultaneous=True
-    )
+    z3dot_ce = at_estimate(z3dot)
+    if not codegen:  # θ̂' = Γτ3; the generated code keeps the applied rates (projection)
+        z3dot_ce = z3dot_ce.subs({thdot_sym[0]: dtheta[0], thdot_sym[1]: dtheta[1]}, simultaneous=True)
     cross = z2 * sum(p * g * w for p, g, w in zip(dz2_dthdot, GAMMA, w3, strict=True))
-    # z3' (θ = θ̂, θ̂' = Γτ3) = -c3 z3 - D z2 - cross, solved for u (it is affine in u).
+    # z3' (θ = θ̂, θ̂' = Γτ3 or the rates) = -c3 z3 - D z2 - cross, solved for u (it is affine in u).
     target = z3dot_ce + c3 * z3 + D * z2 + cross
     u_law = -target.subs(u, 0) / sp.diff(target, u)
     return {
