@@ -53,6 +53,10 @@ from .units import UNITS
 #: :data:`STATUS_WORDS`. See the "native boundary" section.
 STATUS_WORD_VR = 2147480001
 STATUS_WORDS = "_drive_fmu_status"
+#: What the shim calls directly, without pythonfmu's binary between (the order of its ``N_DIRECT``
+#: entries): the hot calls, and the log queue it looks at after each (see the native boundary).
+DIRECT_CALLS = ("get_real", "set_real", "do_step", "get_integer", "set_integer", "get_boolean", "set_boolean",
+                "log_queue")
 
 # FMI 2.0 Co-Simulation modes of an instance (what the host called last).
 INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = "instantiated", "initialization mode", "stepping", "terminated"
@@ -312,6 +316,9 @@ class DriveSlave(Fmi2Slave):
     #   Py_DECREF: freed objects, heap corruption later). The methods below refuse bad calls
     #   themselves; __init_subclass__ also wraps every entry point, so that what escapes anyway
     #   becomes an fmi2Error with a log line and a harmless answer (_BOUNDARY).
+    # * Direct calls: the shim calls the methods of DIRECT_CALLS itself, with the arguments
+    #   pythonfmu would pass (lists of value references and values), and sends the log queue's
+    #   messages through pythonfmu's binary when there are any; every other call goes through it.
     def error(self, message: str) -> None:
         """Log ``message`` with fmi2Error and make the current FMI call return fmi2Error."""
         self.log(f"{self.instance_name}: {message}", Fmi2Status.error)
@@ -674,6 +681,9 @@ class DriveSlave(Fmi2Slave):
                          Fmi2Status.warning)
             else:
                 self._status_word = word
+                # the entry points the shim then calls itself (native boundary; order: DIRECT_CALLS)
+                words.__dict__[f"direct {values[0]}"] = tuple(
+                    self.log_queue if name == "log_queue" else getattr(self, name) for name in DIRECT_CALLS)
             return
         self._set(vrs, values, "String")
 

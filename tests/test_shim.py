@@ -87,6 +87,46 @@ def test_bytes_that_are_no_state_and_null_states_are_errors_not_fatal(fmus):
     inst.free()
 
 
+def _slave_of(inst: Instance):
+    # the Python slave behind an instance in this process: the one whose instance name it has
+    import gc
+    return next(o for o in gc.get_objects()
+                if type(o).__name__ == inst.md.coSimulation.modelIdentifier
+                and getattr(o, "instance_name", None) == inst.fmu.instanceName)
+
+
+def test_hot_calls_go_straight_to_the_slave_and_their_log_still_arrives(fmus):
+    """get/set/doStep call the slave's methods bound at instantiation, not pythonfmu's binary."""
+    inst = Instance(fmus["ControlSwitch"], "direct", logging_on=False)
+    inst.init()
+    # pythonfmu's binary looks its methods up by name at each call: these would answer it
+    slave = _slave_of(inst)
+    slave.get_real = lambda vrs: [42.0] * len(vrs)
+    slave.do_step = lambda t, h: False
+    u_pid, pid_active = inst.vr["u_pid"], inst.vr["pid_active"]
+    for k in range(20):
+        inst.fmu.setReal([u_pid], [float(k)])
+        inst.fmu.doStep(k * 1e-3, 1e-3)
+        assert inst.fmu.getBoolean([pid_active]) == [True]
+        assert inst.fmu.getReal([inst.vr["u"]]) == [float(k)]  # PID selected: u = u_pid
+    inst.log.clear()
+    # an error of a direct call: fmi2Error, and its line reaches the host (pythonfmu sends it)
+    assert status_of(inst.fmu.setReal, [u_pid], [math.nan]) == ERROR
+    assert inst.errors() == [
+        "direct: setReal: refused u_pid = nan: u_pid must be a finite number; kept 19.0"]
+    assert status_of(inst.fmu.doStep, 0.0, 1e-3) == ERROR  # not the end of the last step
+    assert "does not continue the last step" in inst.errors()[-1]
+    # the last successful time is the shim's to report now
+    assert inst.fmu.getRealStatus(2) == 0.0  # fmi2LastSuccessfulTime: the refused step started at 0.0
+    inst.fmu.doStep(20e-3, 1e-3)
+    assert inst.fmu.getRealStatus(2) == pytest.approx(21e-3, abs=1e-15)
+    # NULL arrays are refused, not dereferenced
+    dll, c = inst.fmu.dll, inst.fmu.component
+    assert dll.fmi2GetReal(c, None, 1, None) == ERROR
+    assert "is NULL" in inst.errors()[-1]
+    inst.free()
+
+
 def test_no_reserved_reference_in_the_model_descriptions(fmus):
     from fmu_common.slave import STATUS_WORD_VR
 

@@ -430,14 +430,38 @@ static int bind_api(lib_t lib)
     BIND(Dict_SetItemString, "PyDict_SetItemString");
     BIND(DecRef, "Py_DecRef");
     BIND(Err_Clear, "PyErr_Clear");
+    BIND(Dict_GetItemString, "PyDict_GetItemString");
+    BIND(Dict_DelItemString, "PyDict_DelItemString");
+    BIND(Tuple_GetItem, "PyTuple_GetItem");
+    BIND(Tuple_Size, "PyTuple_Size");
+    BIND(List_New, "PyList_New");
+    BIND(List_SetItem, "PyList_SetItem");
+    BIND(List_GetItem, "PyList_GetItem");
+    BIND(List_Size, "PyList_Size");
+    BIND(Float_FromDouble, "PyFloat_FromDouble");
+    BIND(Float_AsDouble, "PyFloat_AsDouble");
+    BIND(Long_FromUnsignedLong, "PyLong_FromUnsignedLong");
+    BIND(Long_FromLong, "PyLong_FromLong");
+    BIND(Long_AsLong, "PyLong_AsLong");
+    BIND(Bool_FromLong, "PyBool_FromLong");
+    BIND(Object_IsTrue, "PyObject_IsTrue");
+    BIND(Object_CallFunctionObjArgs, "PyObject_CallFunctionObjArgs");
+    BIND(Err_Occurred, "PyErr_Occurred");
+    BIND(IncRef, "Py_IncRef");
 #undef BIND
     python.none = lib_sym(lib, "_Py_NoneStruct");
+    python.true_ = lib_sym(lib, "_Py_TrueStruct");
     return python.IsInitialized && python.GILState_GetThisThreadState && python.GILState_Ensure &&
                    python.GILState_Release && python.Eval_SaveThread && python.Eval_RestoreThread &&
                    python.ThreadState_Clear && python.ThreadState_DeleteCurrent &&
                    python.MemoryView_FromMemory && python.Object_CallMethod && python.Import_AddModule &&
                    python.Module_GetDict && python.Dict_SetItemString && python.DecRef && python.Err_Clear &&
-                   python.none
+                   python.Dict_GetItemString && python.Dict_DelItemString && python.Tuple_GetItem &&
+                   python.Tuple_Size && python.List_New && python.List_SetItem && python.List_GetItem &&
+                   python.List_Size && python.Float_FromDouble && python.Float_AsDouble &&
+                   python.Long_FromUnsignedLong && python.Long_FromLong && python.Long_AsLong &&
+                   python.Bool_FromLong && python.Object_IsTrue && python.Object_CallFunctionObjArgs &&
+                   python.Err_Occurred && python.IncRef && python.none && python.true_
                ? 0
                : -1;
 }

@@ -32,7 +32,27 @@ typedef struct {
     int (*Dict_SetItemString)(void *, const char *, void *);
     void (*DecRef)(void *);
     void (*Err_Clear)(void);
+    /* the shim's direct calls into the slave (shim.c, "Direct calls") */
+    void *(*Dict_GetItemString)(void *, const char *);
+    int (*Dict_DelItemString)(void *, const char *);
+    void *(*Tuple_GetItem)(void *, ptrdiff_t);
+    ptrdiff_t (*Tuple_Size)(void *);
+    void *(*List_New)(ptrdiff_t);
+    int (*List_SetItem)(void *, ptrdiff_t, void *);
+    void *(*List_GetItem)(void *, ptrdiff_t);
+    ptrdiff_t (*List_Size)(void *);
+    void *(*Float_FromDouble)(double);
+    double (*Float_AsDouble)(void *);
+    void *(*Long_FromUnsignedLong)(unsigned long);
+    void *(*Long_FromLong)(long);
+    long (*Long_AsLong)(void *);
+    void *(*Bool_FromLong)(long);
+    int (*Object_IsTrue)(void *);
+    void *(*Object_CallFunctionObjArgs)(void *, ...);
+    void *(*Err_Occurred)(void);
+    void (*IncRef)(void *);
     void *none; /* &_Py_NoneStruct */
+    void *true_; /* &_Py_TrueStruct */
     int minor;  /* 3.<minor> */
     char origin[1024]; /* where it came from, for the log: "the process's Python", a path */
 } python_api;

@@ -27,6 +27,16 @@
  * (the slave could not write them) and NULL FMU states (pythonfmu would dereference them, or raise
  * inside its binary) are refused with fmi2Error.
  *
+ * Direct calls. pythonfmu's binary spends more on each call than the slave's own Python: it looks
+ * the method up by name, builds its arguments from a format, then asks the slave for its log
+ * queue by name and builds four strings to read it (about 10 k instructions, 1-2 us). The hot
+ * calls (get and set of Real, Integer, Boolean; doStep) the shim makes itself: at the binding
+ * above the slave also registers its bound methods and its log queue (DIRECT_CALLS in
+ * fmu_common/slave.py); the shim calls them with the same arguments, and only when the queue
+ * holds a message does it make one empty getReal through pythonfmu's binary, which sends the
+ * messages the usual way. It also keeps the last successful time that fmi2GetRealStatus reports.
+ * Every other call, and every call of a slave that did not register, goes through pythonfmu.
+ *
  * Logging. pythonfmu's binary drops every message unless the host enabled debug logging. Errors
  * and warnings must reach the host whatever loggingOn says, so the shim instantiates the binary
  * with logging on and filters in its own logger: status >= fmi2Warning always passes, the rest
@@ -257,10 +267,16 @@ static inline void keep_thread_state(void)
 }
 
 /* ------------------------------------------------------------------ instances */
+/* The slave's entry points the shim calls directly (see "Direct calls"), in the order of the
+   tuple fmu_common.slave.DriveSlave.set_string registers (DIRECT_CALLS there). */
+enum { GET_REAL, SET_REAL, DO_STEP, GET_INTEGER, SET_INTEGER, GET_BOOLEAN, SET_BOOLEAN, LOG_QUEUE, N_DIRECT };
+
 typedef struct Context {
     fmi2Component component; /* pythonfmu's */
     int status;              /* worst status the Python slave recorded during the current call */
     int logging_on;
+    void *direct[N_DIRECT];  /* new references, or all NULL: every call through pythonfmu's binary */
+    double last_successful_time;
     fmi2CallbackFunctions host;
     fmi2CallbackFunctions mine;
     char name[256];
@@ -324,7 +340,34 @@ static void bind_status_word(Context *ctx)
     python.GILState_Release(gil);
     if (!kept || set == NULL || set(ctx->component, &STATUS_WORD_VR, 1, &value) != fmi2OK) {
         shim_log(ctx, fmi2Warning, "the slave did not take its status word; errors may read as OK");
+        return;
     }
+    /* The slave registered its entry points under "direct <key>" (see "Direct calls"). */
+    char direct_key[48];
+    snprintf(direct_key, sizeof(direct_key), "direct %s", key);
+    gil = python.GILState_Ensure();
+    void *entries = python.Dict_GetItemString(words, direct_key); /* borrowed */
+    if (entries != NULL && python.Tuple_Size(entries) == N_DIRECT) {
+        for (int i = 0; i < N_DIRECT; i++) {
+            ctx->direct[i] = python.Tuple_GetItem(entries, i);
+            python.IncRef(ctx->direct[i]);
+        }
+    }
+    if (entries != NULL) python.Dict_DelItemString(words, direct_key);
+    python.Err_Clear();
+    python.GILState_Release(gil);
+}
+
+/* Drop the references to the slave's entry points (before fmi2FreeInstance and fmi2Reset). */
+static void unbind_direct(Context *ctx)
+{
+    if (ctx->direct[0] == NULL) return;
+    int gil = python.GILState_Ensure();
+    for (int i = 0; i < N_DIRECT; i++) {
+        python.DecRef(ctx->direct[i]);
+        ctx->direct[i] = NULL;
+    }
+    python.GILState_Release(gil);
 }
 
 /* The worse of the binary's status and the status word (do_step returning False, fmi2Discard,
@@ -408,6 +451,7 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
     void (*f)(fmi2Component) = (void (*)(fmi2Component))sym("fmi2FreeInstance");
     if (f == NULL || c == NULL) return;
     keep_thread_state();
+    unbind_direct((Context *)c);
     f(INNER);
     free(c); /* after: pythonfmu's logger points into it */
 }
@@ -427,6 +471,7 @@ EXPORT fmi2Status fmi2Reset(fmi2Component c)
     fmi2Status (*f)(fmi2Component) = (fmi2Status(*)(fmi2Component))sym("fmi2Reset");
     if (f == NULL || c == NULL) return fmi2Error;
     keep_thread_state();
+    unbind_direct((Context *)c);
     fmi2Status s = f(INNER);
     if (s <= fmi2Warning) bind_status_word((Context *)c); /* a new Python object */
     return s;
@@ -491,27 +536,13 @@ FORWARD_CHECKED(fmi2SetupExperiment,
 FORWARD_CHECKED(fmi2EnterInitializationMode, (fmi2Component c), ARGS(INNER))
 FORWARD_CHECKED(fmi2ExitInitializationMode, (fmi2Component c), ARGS(INNER))
 FORWARD_CHECKED(fmi2Terminate, (fmi2Component c), ARGS(INNER))
-FORWARD_CHECKED(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]),
-                ARGS(INNER, vr, n, v))
-FORWARD_CHECKED(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]),
-                ARGS(INNER, vr, n, v))
-FORWARD_CHECKED(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]),
-                ARGS(INNER, vr, n, v))
 FORWARD_CHECKED(fmi2GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]),
-                ARGS(INNER, vr, n, v))
-FORWARD_CHECKED(fmi2SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]),
-                ARGS(INNER, vr, n, v))
-FORWARD_CHECKED(fmi2SetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]),
-                ARGS(INNER, vr, n, v))
-FORWARD_CHECKED(fmi2SetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]),
                 ARGS(INNER, vr, n, v))
 FORWARD_CHECKED_IF(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), ARGS(INNER, s), s != NULL)
 FORWARD_CHECKED_IF(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), ARGS(INNER, s), s != NULL)
 FORWARD_CHECKED_IF(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), ARGS(INNER, s), s != NULL)
 FORWARD_CHECKED_IF(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n),
                    ARGS(INNER, s, b, n), s != NULL && (b != NULL || n == 0))
-FORWARD_CHECKED(fmi2DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior),
-                ARGS(INNER, t, h, noSetPrior))
 FORWARD(fmi2GetDirectionalDerivative,
         (fmi2Component c, const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[], size_t nz,
          const fmi2Real dv[], fmi2Real dz[]),
@@ -524,7 +555,154 @@ FORWARD(fmi2GetRealOutputDerivatives,
         ARGS(INNER, vr, n, o, v))
 FORWARD(fmi2CancelStep, (fmi2Component c), ARGS(INNER))
 FORWARD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v), ARGS(INNER, k, v))
-FORWARD(fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Real *v), ARGS(INNER, k, v))
 FORWARD(fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Integer *v), ARGS(INNER, k, v))
 FORWARD(fmi2GetBooleanStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v), ARGS(INNER, k, v))
 FORWARD(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind k, fmi2String *v), ARGS(INNER, k, v))
+
+/* ------------------------------------------------------------------ direct calls */
+typedef enum { KIND_REAL, KIND_INTEGER, KIND_BOOLEAN } Kind;
+typedef fmi2Status (*get_real_t)(fmi2Component, const fmi2ValueReference[], size_t, fmi2Real[]);
+
+static void *vr_list(const fmi2ValueReference vr[], size_t n)
+{
+    void *list = python.List_New((ptrdiff_t)n);
+    for (size_t i = 0; list != NULL && i < n; i++) {
+        void *item = python.Long_FromUnsignedLong(vr[i]);
+        if (item == NULL || python.List_SetItem(list, (ptrdiff_t)i, item) != 0) {
+            python.DecRef(list);
+            list = NULL;
+        }
+    }
+    return list;
+}
+
+/* End of a direct call, GIL held: release it, send what the slave logged, answer. The log goes
+   out the way pythonfmu sends it (it drains the slave's queue after each call it forwards): one
+   getReal of no variable through its binary, only when a message is queued. A Python exception
+   (none should come: DriveSlave guards its entry points) is cleared and answered fmi2Error, not
+   fmi2Fatal, and the instance stays usable. */
+static fmi2Status direct_done(Context *ctx, int gil, int ok, fmi2Status answer, const char *call)
+{
+    if (!ok) python.Err_Clear();
+    int queued = python.List_Size(ctx->direct[LOG_QUEUE]) > 0;
+    python.GILState_Release(gil);
+    if (queued) {
+        static get_real_t drain = NULL;
+        if (drain == NULL) drain = (get_real_t)sym("fmi2GetReal");
+        fmi2ValueReference none = 0;
+        fmi2Real unused = 0.0;
+        if (drain != NULL) drain(ctx->component, &none, 0, &unused);
+    }
+    if (!ok) {
+        char message[160];
+        snprintf(message, sizeof(message), "%s: the slave raised or answered what is not a list of values", call);
+        shim_log(ctx, fmi2Error, message);
+        return fmi2Error;
+    }
+    return checked(ctx, answer);
+}
+
+static fmi2Status direct_get(Context *ctx, int entry, const fmi2ValueReference vr[], size_t n, void *out, Kind kind,
+                             const char *call)
+{
+    int gil = python.GILState_Ensure();
+    ctx->status = fmi2OK;
+    void *vrs = vr_list(vr, n);
+    void *values = vrs != NULL ? python.Object_CallFunctionObjArgs(ctx->direct[entry], vrs, NULL) : NULL;
+    python.DecRef(vrs);
+    int ok = values != NULL && python.List_Size(values) == (ptrdiff_t)n;
+    for (size_t i = 0; ok && i < n; i++) {
+        void *item = python.List_GetItem(values, (ptrdiff_t)i);
+        if (kind == KIND_REAL) ((fmi2Real *)out)[i] = python.Float_AsDouble(item);
+        else if (kind == KIND_INTEGER) ((fmi2Integer *)out)[i] = (fmi2Integer)python.Long_AsLong(item);
+        else ((fmi2Boolean *)out)[i] = python.Object_IsTrue(item) > 0;
+    }
+    ok = ok && python.Err_Occurred() == NULL; /* a value that did not convert */
+    python.DecRef(values);
+    return direct_done(ctx, gil, ok, fmi2OK, call);
+}
+
+static fmi2Status direct_set(Context *ctx, int entry, const fmi2ValueReference vr[], size_t n, const void *in,
+                             Kind kind, const char *call)
+{
+    int gil = python.GILState_Ensure();
+    ctx->status = fmi2OK;
+    void *vrs = vr_list(vr, n);
+    void *values = vrs != NULL ? python.List_New((ptrdiff_t)n) : NULL;
+    int ok = values != NULL;
+    for (size_t i = 0; ok && i < n; i++) {
+        void *item = kind == KIND_REAL      ? python.Float_FromDouble(((const fmi2Real *)in)[i])
+                     : kind == KIND_INTEGER ? python.Long_FromLong(((const fmi2Integer *)in)[i])
+                                       : python.Bool_FromLong(((const fmi2Boolean *)in)[i]);
+        ok = item != NULL && python.List_SetItem(values, (ptrdiff_t)i, item) == 0;
+    }
+    void *result = ok ? python.Object_CallFunctionObjArgs(ctx->direct[entry], vrs, values, NULL) : NULL;
+    ok = result != NULL;
+    python.DecRef(result);
+    python.DecRef(values);
+    python.DecRef(vrs);
+    return direct_done(ctx, gil, ok, fmi2OK, call);
+}
+
+/* Get and set: direct where the slave registered its entry points, else through pythonfmu. */
+#define VALUES(name, type, entry, call_direct, kind)                                                                     \
+    EXPORT fmi2Status name(fmi2Component c, const fmi2ValueReference vr[], size_t n, type v[])                      \
+    {                                                                                                               \
+        static fmi2Status (*f)(fmi2Component, const fmi2ValueReference[], size_t, type[]) = NULL;                   \
+        if (f == NULL) f = (fmi2Status(*)(fmi2Component, const fmi2ValueReference[], size_t, type[]))sym(#name);    \
+        if (f == NULL || c == NULL) return fmi2Error;                                                               \
+        Context *ctx = (Context *)c;                                                                                \
+        if (n > 0 && (vr == NULL || v == NULL)) {                                                                   \
+            shim_log(ctx, fmi2Error, #name ": the array of value references or of values is NULL");                 \
+            return fmi2Error;                                                                                       \
+        }                                                                                                           \
+        keep_thread_state();                                                                                        \
+        if (ctx->direct[entry] != NULL) return call_direct(ctx, entry, vr, n, v, kind, #name);                      \
+        ctx->status = fmi2OK;                                                                                       \
+        return checked(ctx, f(INNER, vr, n, v));                                                                    \
+    }
+VALUES(fmi2GetReal, fmi2Real, GET_REAL, direct_get, KIND_REAL)
+VALUES(fmi2GetInteger, fmi2Integer, GET_INTEGER, direct_get, KIND_INTEGER)
+VALUES(fmi2GetBoolean, fmi2Boolean, GET_BOOLEAN, direct_get, KIND_BOOLEAN)
+VALUES(fmi2SetReal, const fmi2Real, SET_REAL, direct_set, KIND_REAL)
+VALUES(fmi2SetInteger, const fmi2Integer, SET_INTEGER, direct_set, KIND_INTEGER)
+VALUES(fmi2SetBoolean, const fmi2Boolean, SET_BOOLEAN, direct_set, KIND_BOOLEAN)
+
+EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior)
+{
+    static fmi2Status (*f)(fmi2Component, fmi2Real, fmi2Real, fmi2Boolean) = NULL;
+    if (f == NULL) f = (fmi2Status(*)(fmi2Component, fmi2Real, fmi2Real, fmi2Boolean))sym("fmi2DoStep");
+    if (f == NULL || c == NULL) return fmi2Error;
+    Context *ctx = (Context *)c;
+    keep_thread_state();
+    if (ctx->direct[DO_STEP] == NULL) {
+        ctx->status = fmi2OK;
+        return checked(ctx, f(INNER, t, h, noSetPrior));
+    }
+    int gil = python.GILState_Ensure();
+    ctx->status = fmi2OK;
+    void *ft = python.Float_FromDouble(t);
+    void *fh = python.Float_FromDouble(h);
+    void *result = ft != NULL && fh != NULL ? python.Object_CallFunctionObjArgs(ctx->direct[DO_STEP], ft, fh, NULL)
+                                            : NULL;
+    int stepped = result != NULL && python.Object_IsTrue(result) > 0;
+    if (result != NULL) ctx->last_successful_time = stepped ? t + h : t; /* as pythonfmu's binary keeps it */
+    python.DecRef(result);
+    python.DecRef(fh);
+    python.DecRef(ft);
+    /* do_step answers False when it refused or failed (fmi2Discard; the status word makes it fmi2Error) */
+    return direct_done(ctx, gil, result != NULL, stepped ? fmi2OK : fmi2Discard, "fmi2DoStep");
+}
+
+EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real *v)
+{
+    static fmi2Status (*f)(fmi2Component, const fmi2StatusKind, fmi2Real *) = NULL;
+    if (f == NULL) f = (fmi2Status(*)(fmi2Component, const fmi2StatusKind, fmi2Real *))sym("fmi2GetRealStatus");
+    if (f == NULL || c == NULL) return fmi2Error;
+    Context *ctx = (Context *)c;
+    if (ctx->direct[DO_STEP] != NULL && k == fmi2LastSuccessfulTime && v != NULL) {
+        *v = ctx->last_successful_time; /* the direct doSteps keep it, not pythonfmu's binary */
+        return fmi2OK;
+    }
+    return f(INNER, k, v);
+}
