@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable
 
+from fmu_common.drive import amplifier_output
 from fmu_common.linalg import taylor_expm
 from fmu_common.ode import rk4
 
@@ -220,6 +221,9 @@ def guards(mode: Mode, q1: float, w1: float, q2: float, w2: float, f: State4, M_
 # ``a2·x2 + a3·x3 + aw·ω2 + c0 + cM·M_load`` (x2 = q1 − q2, x3 = ω1 − ω2) and its rate
 # ``a2·dx2 + a3·dx3 + aw·dω2``. Same guards, order and tolerances as :func:`guards`.
 Guard = tuple[float, float, float, float, float, float]
+#: What :meth:`DriveIntegrator._guards_over` returns for a guard past its band at a piece's start
+#: (compared by identity).
+_AT_START: list = []
 
 
 def _affine_guards(mode: Mode, p: DriveParameters) -> tuple[Guard, ...]:
@@ -348,11 +352,12 @@ class _AffineMode:
     """What the integrator keeps per affine mode: A, B, the guards, and the propagators per step length."""
 
     __slots__ = ("mode", "contact", "friction", "A", "B", "guards", "norm", "props", "has_Ts", "cd", "Mf",
-                 "x_guards", "w_guard", "w_sign", "w_tol", "t_guards", "needs_dw1")
+                 "x_guards", "w_guard", "w_sign", "w_tol", "t_guards", "needs_dw1", "sliding")
 
     def __init__(self, mode: Mode, p: DriveParameters, s: float) -> None:
         self.mode = mode
         self.contact, self.friction = mode
+        self.sliding = self.friction != 0  # the load moves: dq2/dt = ω2
         # A and B read off mode_rhs (one source of truth): columns of y' at unit states and inputs.
         f0 = mode_rhs(mode, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, p)
         cols = [mode_rhs(mode, *(float(i == j) for i in range(4)), 0.0, 0.0, p) for j in range(4)]
@@ -459,7 +464,7 @@ class DriveIntegrator:
         """
         n = _taylor_degree(md.norm * tau)
         _, _, _, _, a10, a11, a12, a13, _, _, _, _, a30, a31, a32, a33 = md.A
-        sliding = md.friction != 0
+        sliding = md.sliding
         v0, v1, v2, v3 = f
         c0, c1, c2, c3 = [v0], [v1], [v2], [v3]
         for k in range(2, n + 1):
@@ -534,11 +539,11 @@ class DriveIntegrator:
         return select_mode(q1, w1, q2, w2, u_r, M_load, p)
 
     def _advance_affine(self, state: DriveState, u_a: float, M_load: float, h: float) -> tuple[DriveState, int]:
-        # Pieces of at most `piece`; at each piece's ends the checks of the module docstring on the
-        # scalar guards; a located event and select_mode when one fires. Written out for the step
-        # without event.
+        # Pieces of at most `piece`: the flow to the piece's end (written out for a full piece, the
+        # common case), the checks of the module docstring on the scalar guards (_guards_over), and
+        # a located event (_first_crossing) and select_mode when one fires.
         p = self.p
-        u_r = motor_voltage(u_a, p)
+        u_r = amplifier_output(u_a, p.ka, p.u_max)  # motor_voltage, one call less on the hot path
         q1, w1, q2, w2 = state.x
         mode = state.mode
         if mode[1] == 0:
@@ -549,9 +554,10 @@ class DriveIntegrator:
         t, events = 0.0, 0
         while t < h:
             tau = piece if piece < h - t else h - t  # min(h - t, piece)
-            sliding = md.friction != 0
+            sliding = md.sliding
             # mode_rhs at the piece's start, inlined (same operations): f1 = dω1 when needed, f3 = dω2
-            Ts = C * ((q1 - q2) - md.cd) + ds * (w1 - w2) if md.has_Ts else 0.0
+            x2a = q1 - q2
+            Ts = C * (x2a - md.cd) + ds * (w1 - w2) if md.has_Ts else 0.0
             f3 = (Ts - md.Mf - dl * w2 - M_load) / J2 if sliding else 0.0
             coeffs = None
             if tau == h or tau == piece:
@@ -559,75 +565,32 @@ class DriveIntegrator:
                 (p00, p01, _, p03, p10, p11, _, p13, p20, p21, _, p23, p30, p31, _, p33,
                  g00, g01, g02, g10, g11, g12, g20, g21, g22, g30, g31, g32) = (
                     md.props.get(tau) or self._propagator(md, tau))
-                x2 = q1 - q2
-                n1 = q2 + ((p00 * x2 + p01 * w1 + p03 * w2) + ((g00 * u_r + g01 * M_load) + g02))
-                n2 = (p10 * x2 + p11 * w1 + p13 * w2) + ((g10 * u_r + g11 * M_load) + g12)
-                n3 = q2 + ((p20 * x2 + p21 * w1 + p23 * w2) + ((g20 * u_r + g21 * M_load) + g22))
-                n4 = (p30 * x2 + p31 * w1 + p33 * w2) + ((g30 * u_r + g31 * M_load) + g32)
+                n1 = q2 + ((p00 * x2a + p01 * w1 + p03 * w2) + ((g00 * u_r + g01 * M_load) + g02))
+                n2 = (p10 * x2a + p11 * w1 + p13 * w2) + ((g10 * u_r + g11 * M_load) + g12)
+                n3 = q2 + ((p20 * x2a + p21 * w1 + p23 * w2) + ((g20 * u_r + g21 * M_load) + g22))
+                n4 = (p30 * x2a + p31 * w1 + p33 * w2) + ((g30 * u_r + g31 * M_load) + g32)
             else:
                 f1 = (km * (u_r - ke * w1) / R - Ts) / J1
                 coeffs = self._taylor(md, (w1, f1, w2 if sliding else 0.0, f3), tau)
                 n1, n2, n3, n4 = self._taylor_state(coeffs, (q1, w1, q2, w2), tau)
-            Tse = C * ((n1 - n3) - md.cd) + ds * (n2 - n4) if md.has_Ts else 0.0
+            x2b = n1 - n3
+            Tse = C * (x2b - md.cd) + ds * (n2 - n4) if md.has_Ts else 0.0
             e3 = (Tse - md.Mf - dl * n4 - M_load) / J2 if sliding else 0.0
-
-            # A guard past -tol at the start is an event there; one past -tol at the end, or one
-            # that may dip between, is searched.
-            x2a, x2b = q1 - q2, n1 - n3
-            dx2a, dx2b = (w1 - w2, n2 - n4) if sliding else (w1, n2)  # dx2 = ω1 − dq2/dt
-            at_start = False
-            found = None
-            for a2, c0, tol, guard in md.x_guards:
-                g0 = a2 * x2a + c0
-                if g0 < -tol:
-                    at_start = True
-                    break
-                g1 = a2 * x2b + c0
-                r0, r1 = a2 * dx2a, a2 * dx2b
-                if g1 < -tol or (r0 < 0.0 < r1 and _dips(g0, g1, r0, r1, tau)):
-                    found = [*(found or ()), (guard, g0, g1, r0, r1)]
-            sign = md.w_sign
-            if sign and not at_start:
-                g0, g1, r0, r1 = sign * w2, sign * n4, sign * f3, sign * e3
-                if g0 < -md.w_tol:
-                    at_start = True
-                elif g1 < -md.w_tol or (r0 < 0.0 < r1 and _dips(g0, g1, r0, r1, tau)):
-                    found = [*(found or ()), (md.w_guard, g0, g1, r0, r1)]
-            if md.t_guards and not at_start:
-                x3a, x3b = w1 - w2, n2 - n4
-                if md.needs_dw1:
-                    dx3a = (km * (u_r - ke * w1) / R - Ts) / J1 - f3
-                    dx3b = (km * (u_r - ke * n2) / R - Tse) / J1 - e3
-                else:
-                    dx3a = dx3b = 0.0
-                for a2, a3, c0, cM, tol, guard in md.t_guards:
-                    g0 = a2 * x2a + a3 * x3a + c0 + cM * M_load
-                    if g0 < -tol:
-                        at_start = True
-                        break
-                    g1 = a2 * x2b + a3 * x3b + c0 + cM * M_load
-                    r0, r1 = a2 * dx2a + a3 * dx3a, a2 * dx2b + a3 * dx3b
-                    if g1 < -tol or (r0 < 0.0 < r1 and _dips(g0, g1, r0, r1, tau)):
-                        found = [*(found or ()), (guard, g0, g1, r0, r1)]
-
-            if at_start:
-                t_event = 0.0
-            elif found is None:
+            found = self._guards_over(md, tau, x2a, x2b, w1, w2, n2, n4, Ts, f3, Tse, e3, u_r, M_load)
+            if found is None:
                 q1, w1, q2, w2 = n1, n2, n3, n4
                 t = h if tau == h - t else t + tau
                 continue
+            if found is _AT_START:
+                t_event = 0.0
             else:
-                f1 = (km * (u_r - ke * w1) / R - Ts) / J1
-                t_event, coeffs = self._locate(md, (q1, w1, q2, w2), (w1, f1, w2 if sliding else 0.0, f3), tau,
-                                               found, coeffs)
+                t_event, end = self._first_crossing(md, found, (q1, w1, q2, w2), (n1, n2, n3, n4), Ts, f3, u_r, tau,
+                                                    coeffs)
                 if t_event is None:  # a dip that does not reach the boundary
                     q1, w1, q2, w2 = n1, n2, n3, n4
                     t = h if tau == h - t else t + tau
                     continue
-                if t_event == tau:
-                    q1, w1, q2, w2 = n1, n2, n3, n4
-                else:
-                    q1, w1, q2, w2 = self._taylor_state(coeffs, (q1, w1, q2, w2), t_event)
+                q1, w1, q2, w2 = end
             t += t_event
             mode, (q1, w1, q2, w2) = select_mode(q1, w1, q2, w2, u_r, M_load, p)
             md = self._modes.get(mode) or self._mode(mode)
@@ -635,6 +598,67 @@ class DriveIntegrator:
             if events > MAX_EVENTS:
                 raise ValueError(f"more than {MAX_EVENTS} mode changes in one step (mode chatter near {mode})")
         return _state((q1, w1, q2, w2), md.mode), events
+
+    def _guards_over(self, md: _AffineMode, tau: float, x2a: float, x2b: float, w1: float, w2: float, n2: float,
+                     n4: float, Ts: float, f3: float, Tse: float, e3: float, u_r: float,
+                     M_load: float) -> list[tuple[Guard, float, float, float, float]] | None:
+        """Which guards of ``md`` fire over a piece of ``tau`` s, from their values and rates at its two ends.
+
+        At the start the twist is ``x2a``, the speeds ``w1``, ``w2``, the shaft torque ``Ts`` and
+        dω2 ``f3``; at the end ``x2b``, ``n2``, ``n4``, ``Tse``, ``e3``. A guard past -tol at the
+        start is an event there: :data:`_AT_START`. Else the ``(guard, g0, g1, r0, r1)`` of those
+        past -tol at the end, or that may dip between, to be searched (None: none).
+        """
+        dx2a, dx2b = (w1 - w2, n2 - n4) if md.sliding else (w1, n2)  # dx2 = ω1 − dq2/dt
+        found = None
+        for a2, c0, tol, guard in md.x_guards:
+            g0 = a2 * x2a + c0
+            if g0 < -tol:
+                return _AT_START
+            g1 = a2 * x2b + c0
+            r0, r1 = a2 * dx2a, a2 * dx2b
+            if g1 < -tol or (r0 < 0.0 < r1 and _dips(g0, g1, r0, r1, tau)):
+                found = [*(found or ()), (guard, g0, g1, r0, r1)]
+        sign = md.w_sign
+        if sign:
+            g0, g1, r0, r1 = sign * w2, sign * n4, sign * f3, sign * e3
+            if g0 < -md.w_tol:
+                return _AT_START
+            if g1 < -md.w_tol or (r0 < 0.0 < r1 and _dips(g0, g1, r0, r1, tau)):
+                found = [*(found or ()), (md.w_guard, g0, g1, r0, r1)]
+        if md.t_guards:
+            x3a, x3b = w1 - w2, n2 - n4
+            if md.needs_dw1:
+                _, km, ke, R, J1, _, _, _ = self._consts
+                dx3a = (km * (u_r - ke * w1) / R - Ts) / J1 - f3
+                dx3b = (km * (u_r - ke * n2) / R - Tse) / J1 - e3
+            else:
+                dx3a = dx3b = 0.0
+            for a2, a3, c0, cM, tol, guard in md.t_guards:
+                g0 = a2 * x2a + a3 * x3a + c0 + cM * M_load
+                if g0 < -tol:
+                    return _AT_START
+                g1 = a2 * x2b + a3 * x3b + c0 + cM * M_load
+                r0, r1 = a2 * dx2a + a3 * dx3a, a2 * dx2b + a3 * dx3b
+                if g1 < -tol or (r0 < 0.0 < r1 and _dips(g0, g1, r0, r1, tau)):
+                    found = [*(found or ()), (guard, g0, g1, r0, r1)]
+        return found
+
+    def _first_crossing(self, md: _AffineMode, found: list[tuple[Guard, float, float, float, float]], x: State4,
+                        end: State4, Ts: float, f3: float, u_r: float, tau: float,
+                        coeffs: tuple[list[float], ...] | None) -> tuple[float | None, State4]:
+        """When the first of the guards ``found`` crosses over the piece ``x`` -> ``end`` (``tau`` s), and the state.
+
+        None (and ``end``) for a dip that does not reach the boundary. ``coeffs``: the piece's
+        Taylor coefficients if it has them already.
+        """
+        _, km, ke, R, J1, _, _, _ = self._consts
+        w1, w2 = x[1], x[3]
+        f1 = (km * (u_r - ke * w1) / R - Ts) / J1
+        t_event, coeffs = self._locate(md, x, (w1, f1, w2 if md.sliding else 0.0, f3), tau, found, coeffs)
+        if t_event is None or t_event == tau:
+            return t_event, end
+        return t_event, self._taylor_state(coeffs, x, t_event)
 
     # -- smooth models: RK4
     def _flow(self, y: State4, mode: Mode, tau: float, u_r: float, M_load: float) -> State4:
