@@ -47,8 +47,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from fmu_common import linalg, rig, rules
-from fmu_common.drive import amplifier_output, dead_zone, encoder_quantum
+from fmu_common import drive, linalg, rig, rules
+from fmu_common.drive import DriveCoefficients, amplifier_output, dead_zone, encoder_quantum
 from fmu_common.linalg import Matrix
 from fmu_common.ode import rk4
 
@@ -61,19 +61,13 @@ Q1, W1, Q2, W2, D1, D2 = range(N_STATES)
 
 
 @dataclass(frozen=True)
-class ObserverParameters:
-    """The observer's model and noise design (SI units; defaults: :mod:`fmu_common.rig`)."""
+class ObserverParameters(DriveCoefficients):
+    """The observer's model and noise design (SI units; defaults: :mod:`fmu_common.rig`).
 
-    J1: float = rig.J1
-    J2: float = rig.J2
-    C: float = rig.C
-    km: float = rig.KM
-    ke: float = rig.KE
-    R: float = rig.R
-    ka: float = rig.KA
-    u_max: float = rig.U_R_MAX  # V, the amplifier's limit on u_r
-    delta: float = rig.DELTA  # rad, nominal half gap of the model's dead zone
-    alpha: float = rig.ALPHA  # N·m, nominal Coulomb friction of the model
+    The model's coefficients are the drive's (:class:`~fmu_common.drive.DriveCoefficients`), with
+    delta and alpha the nominal half gap of its dead zone and Coulomb friction.
+    """
+
     b: float = rig.SMOOTH_B  # s/rad, smoothing of the model's friction tanh(b·ω2)
     cpr1: int = rig.ENCODER_CPR  # lines per revolution of the motor encoder (its quantization)
     cpr2: int = rig.ENCODER_CPR  # of the load encoder
@@ -90,8 +84,7 @@ class ObserverParameters:
 
 
 LIMITS: dict[str, rules.Range | frozenset[int]] = {
-    **{n: rules.POSITIVE for n in ("J1", "J2", "C", "km", "ke", "R", "ka", "u_max", "b")},
-    "delta": rules.NON_NEGATIVE, "alpha": rules.NON_NEGATIVE,
+    **drive.LIMITS, "b": rules.POSITIVE,
     "cpr1": rules.Range(1, 1 << 24), "cpr2": rules.Range(1, 1 << 24),
     # noise levels: positive, and bounded so that the covariance stays far from overflow
     "tacho_std": rules.Range(0.0, 1e6, min_open=True),

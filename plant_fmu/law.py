@@ -19,37 +19,22 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from fmu_common import rig, rules
-from fmu_common.drive import amplifier_output, dead_zone
+from fmu_common import drive, rig, rules
+from fmu_common.drive import DriveCoefficients, amplifier_output, dead_zone
 
 DEAD_ZONE, SMOOTH_SHAFT = 1, 2
 COULOMB, SMOOTH_FRICTION = 1, 2
 
 
 @dataclass(frozen=True)
-class DriveParameters:
-    """Physical parameters of the drive, SI units (defaults: the rig of :mod:`fmu_common.rig`).
+class DriveParameters(DriveCoefficients):
+    """Physical parameters of the drive: its coefficients, damping, and the models of its nonlinearities.
+
+    The coefficients J1, J2, C, delta, alpha, km, ke, R, ka and u_max are those of
+    :class:`~fmu_common.drive.DriveCoefficients` (defaults: the rig of :mod:`fmu_common.rig`).
 
     Attributes
     ----------
-    J1, J2 : float
-        Motor and load inertia [kg·m²].
-    C : float
-        Shaft stiffness [N·m/rad].
-    delta : float
-        Half of the backlash gap 2δ [rad].
-    alpha : float
-        Coulomb friction torque of the load [N·m].
-    km : float
-        Torque constant [N·m/A].
-    ke : float
-        Back-EMF constant [V·s/rad].
-    R : float
-        Armature resistance [Ω].
-    ka : float
-        Amplifier gain [V/V].
-    u_max : float
-        Amplifier output limit on the motor voltage u_r = ka·u_a [V].
     d_shaft : float
         Viscous shaft damping, acting only in contact [N·m·s/rad].
     d_load : float
@@ -64,16 +49,6 @@ class DriveParameters:
         ``COULOMB`` (eq. 3 with stiction, default) or ``SMOOTH_FRICTION`` (eq. 8).
     """
 
-    J1: float = rig.J1
-    J2: float = rig.J2
-    C: float = rig.C
-    delta: float = rig.DELTA
-    alpha: float = rig.ALPHA
-    km: float = rig.KM
-    ke: float = rig.KE
-    R: float = rig.R
-    ka: float = rig.KA
-    u_max: float = rig.U_R_MAX
     d_shaft: float = 0.0
     d_load: float = 0.0
     a: float = rig.SMOOTH_A
@@ -89,8 +64,9 @@ class DriveParameters:
 
 #: The rules of each parameter (checked by :func:`parameter_problems` and, in the FMU, at every set).
 LIMITS: dict[str, rules.Range | frozenset[int]] = {
-    **{n: rules.POSITIVE for n in ("J1", "J2", "C", "km", "ke", "R", "ka", "u_max", "a", "b")},
-    **{n: rules.NON_NEGATIVE for n in ("delta", "alpha", "d_shaft", "d_load")},
+    **drive.LIMITS,
+    **{n: rules.POSITIVE for n in ("a", "b")},
+    **{n: rules.NON_NEGATIVE for n in ("d_shaft", "d_load")},
     "shaft_model": frozenset({DEAD_ZONE, SMOOTH_SHAFT}),
     "friction_model": frozenset({COULOMB, SMOOTH_FRICTION}),
 }
