@@ -33,12 +33,13 @@ import sys
 import tempfile
 import textwrap
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from scenarios.catalog import SCENARIOS  # noqa: E402
+from scenarios.catalog import SCENARIOS, Scenario  # noqa: E402
 from scenarios.interop.hosts import fmusim  # noqa: E402
 from scenarios.paths import FMU_DIR  # noqa: E402
 
@@ -173,13 +174,25 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=5, help="runs per figure (median)")
     args = parser.parse_args()
     stop = args.stop_time
-    steps = round(stop / H)
-    tmp = Path(tempfile.mkdtemp(prefix="cosim_bench_"))
+    scenario = SCENARIOS["paper"].shortened(stop)
+    cases = process_cases(scenario, stop, Path(tempfile.mkdtemp(prefix="cosim_bench_")))
+    times: dict[str, list[float]] = {k: [] for k in cases}
+    for run in range(args.runs):
+        for name, measure in cases.items():
+            times[name].append(measure())
+        print(f"run {run + 1}/{args.runs} done", file=sys.stderr)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    per_fmu, rig_fmu, rig_wall = master_timings(scenario, stop, args.runs)
+    print_table(med, per_fmu, rig_fmu, rig_wall, stop, args.runs)
+    print(json.dumps({"median_s": med, "rig_wall_s": rig_wall, "stop_time": stop, "runs": args.runs}))
+
+
+def process_cases(scenario: Scenario, stop: float, tmp: Path) -> dict[str, Callable[[], float]]:
+    """The cases timed in a process of their own, name -> a run's wall time [s]; the C hosts' where installed."""
     trivial = build_trivial(tmp)
     from scenarios.interop.omsimulator import omsimulator
     from scenarios.interop.ssp import export_ssp
 
-    scenario = SCENARIOS["paper"].shortened(stop)
     ssp = export_ssp(scenario, tmp / "paper.ssp", step=H)
     loop = str(FMU_DIR / "ClosedLoop.fmu")
     record = "plant.omega1,plant.omega2,plant.q2,switch.u,abc.theta1_hat,abc.theta2_hat"
@@ -198,30 +211,35 @@ def main() -> None:
     if oms:
         cases["omsimulator"] = lambda: timed_process(
             [oms, str(ssp), f"--stopTime={stop!r}", f"--resultFile={tmp / 'oms.csv'}"], None)
-    times: dict[str, list[float]] = {k: [] for k in cases}
-    for run in range(args.runs):
-        for name, measure in cases.items():
-            times[name].append(measure())
-        print(f"run {run + 1}/{args.runs} done", file=sys.stderr)
-    med = {k: statistics.median(v) for k, v in times.items()}
-    floor = med["floor"]
+    return cases
 
-    # µs per doStep of each FMU, from timed master runs (in this process): paper, then the rig
+
+def master_timings(scenario: Scenario, stop: float, runs: int) -> tuple[dict[str, float], dict[str, float], float]:
+    """Seconds in doStep per FMU from timed master runs in this process, ``scenario``'s and the rig's.
+
+    The rig (``paper-4096``) runs ``runs`` times: its figures are the last run's, and its median wall time [s].
+    """
     from scenarios.master import Master
 
     with Master(scenario.components, list(scenario.connections), scenario.variant_parameters()) as m:
         per_fmu = m.run(scenario.stop_time, H, record=list(scenario.record), time_steps=True).extra["doStep_s"]
     rig = SCENARIOS["rig"].shortened(stop).variant("paper-4096")
     rig_walls, rig_fmu = [], {}
-    for _ in range(args.runs):
+    for _ in range(runs):
         with Master(rig.components, list(rig.connections), rig.variant_parameters()) as m:
             started = time.perf_counter()
             rig_fmu = m.run(rig.stop_time, H, record=list(rig.record), time_steps=True).extra["doStep_s"]
             rig_walls.append(time.perf_counter() - started)
-    rig_wall = statistics.median(rig_walls)
+    return per_fmu, rig_fmu, statistics.median(rig_walls)
 
+
+def print_table(med: dict[str, float], per_fmu: dict[str, float], rig_fmu: dict[str, float], rig_wall: float,
+                stop: float, runs: int) -> None:
+    """The Markdown table of the figures against their targets, and the µs per doStep of each FMU."""
+    steps = round(stop / H)
+    floor = med["floor"]
     us = {k: v / steps * 1e6 for k, v in med.items()}
-    print(f"\n{stop:g} s of `paper` at h = 1 ms ({steps} steps), median of {args.runs} interleaved runs, one "
+    print(f"\n{stop:g} s of `paper` at h = 1 ms ({steps} steps), median of {runs} interleaved runs, one "
           f"process each ({os.cpu_count()} cores, shared):\n")
     print("| case | µs per step | ratio | target |")
     print("|---|---|---|---|")
@@ -247,7 +265,6 @@ def main() -> None:
     print(f"| DriveObserver doStep, through the master (rig) | {observer:.1f} | | {verdict('observer', observer)} |")
     print("\nµs per doStep through the master: " + ", ".join(f"{k} {v / steps * 1e6:.1f}" for k, v in per_fmu.items())
           + "; rig: " + ", ".join(f"{k} {v / steps * 1e6:.1f}" for k, v in rig_fmu.items()))
-    print(json.dumps({"median_s": med, "rig_wall_s": rig_wall, "stop_time": stop, "runs": args.runs}))
 
 
 if __name__ == "__main__":

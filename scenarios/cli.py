@@ -391,13 +391,30 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m scenarios", description="Drive FMUs: scenarios and build.")
     sub = parser.add_subparsers(dest="command", required=True)
     sub.add_parser("list", help="list the scenarios").set_defaults(func=_list)
+    for add in (_add_run, _add_check, _add_build, _add_docs, _add_libcosim, _add_bars, _add_crosscheck, _add_sweep):
+        add(sub)
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, MasterError, RuntimeError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:  # Ctrl-C: the master stops between two steps and frees the FMUs
+        print("interrupted", file=sys.stderr)
+        return 130
 
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    """``run``: one scenario."""
     p_run = sub.add_parser("run", help="run a scenario (builds missing FMUs first)")
     _run_options(p_run)
     _settings_options(p_run)
     p_run.add_argument("--out", type=Path, help="output folder (default out/NAME, with a suffix for other settings)")
     p_run.set_defaults(func=_run)
 
+
+def _add_check(sub: argparse._SubParsersAction) -> None:
+    """``check``: scenarios judged against their criteria."""
     p_check = sub.add_parser("check", help="run scenarios and judge them against their criteria; exit 1 if one "
                              "fails")
     p_check.add_argument("names", nargs="*", help="scenario names (default: every scenario of `list`)")
@@ -413,6 +430,9 @@ def main(argv: list[str] | None = None) -> int:
     p_check.add_argument("--out", type=Path, help="folder of the scenarios' folders (default out/)")
     p_check.set_defaults(func=_check)
 
+
+def _add_build(sub: argparse._SubParsersAction) -> None:
+    """``build``: the FMUs."""
     p_build = sub.add_parser("build", help="build every FMU into fmus/")
     p_build.add_argument("names", nargs="*", help="model identifiers to build (default: all)")
     p_build.add_argument("--out", type=Path, default=FMU_DIR, help="where the FMUs go (default: fmus/)")
@@ -421,10 +441,16 @@ def main(argv: list[str] | None = None) -> int:
                               "OUT/self-contained/")
     p_build.set_defaults(func=_build)
 
+
+def _add_docs(sub: argparse._SubParsersAction) -> None:
+    """``docs``: the variable tables of the readmes."""
     p_docs = sub.add_parser("docs", help="rewrite the variable tables of the FMUs' readmes from the FMU classes")
     p_docs.add_argument("--check", action="store_true", help="only report the readmes that are out of date (exit 1)")
     p_docs.set_defaults(func=_docs)
 
+
+def _add_libcosim(sub: argparse._SubParsersAction) -> None:
+    """``libcosim``: a scenario's SSP in libcosim."""
     p_lc = sub.add_parser("libcosim", help="run a scenario's SSP in libcosim and write the signals as CSV "
                           "(needs the [interop] extra)")
     _run_options(p_lc)
@@ -434,17 +460,26 @@ def main(argv: list[str] | None = None) -> int:
     p_lc.add_argument("--variant", metavar="LABEL", help="the variant to run (default: the first)")
     p_lc.set_defaults(func=_libcosim)
 
+
+def _add_bars(sub: argparse._SubParsersAction) -> None:
+    """``bars``: the rig's bars."""
     p_bars = sub.add_parser("bars", help="the rig's bars: `check rig` on the variants they read; exit 1 if one fails")
     _run_options(p_bars, None)
     _settings_options(p_bars)
     p_bars.add_argument("--out", type=Path, help="folder of the scenario's folder (default out/)")
     p_bars.set_defaults(func=_bars)
 
+
+def _add_crosscheck(sub: argparse._SubParsersAction) -> None:
+    """``crosscheck``: the FMI cross-check layout."""
     p_xc = sub.add_parser("crosscheck", help="export the FMUs in the FMI cross-check layout and check them")
     p_xc.add_argument("--out", type=Path, required=True, help="folder of the cross-check tree")
     p_xc.add_argument("--no-check", action="store_true", help="only export, do not run FMPy's cross-check")
     p_xc.set_defaults(func=_crosscheck)
 
+
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    """``sweep``: a robustness study on Dask."""
     p_sw = sub.add_parser("sweep", help="run a robustness study (parameter grid, Monte Carlo) on Dask; "
                           "rerun to resume")
     _run_options(p_sw, "study name (see `list`), or a scenario's name to sweep it with --grid/--sample")
@@ -467,13 +502,3 @@ def main(argv: list[str] | None = None) -> int:
     p_sw.add_argument("--no-plot", action="store_true", help="skip the figure")
     p_sw.add_argument("--no-progress", action="store_true", help="no progress bar (default: on a terminal)")
     p_sw.set_defaults(func=_sweep)
-
-    args = parser.parse_args(argv)
-    try:
-        return args.func(args)
-    except (ValueError, MasterError, RuntimeError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:  # Ctrl-C: the master stops between two steps and frees the FMUs
-        print("interrupted", file=sys.stderr)
-        return 130

@@ -254,19 +254,8 @@ def corrected_evaluation(coeffs: KnownCoefficients, gains: BacksteppingGains) ->
                                generated_law.law_constant, generated_law.constants_constant(*p))
 
 
-def corrected_law(
-    x1: float,
-    x2: float,
-    x3: float,
-    theta1_hat: float,
-    theta2_hat: float,
-    yd: float,
-    dyd: float,
-    d2yd: float,
-    d3yd: float,
-    coeffs: KnownCoefficients,
-    gains: BacksteppingGains,
-) -> ControlOutput:
+def corrected_law(x1: float, x2: float, x3: float, theta1_hat: float, theta2_hat: float, yd: float, dyd: float,
+                  d2yd: float, d3yd: float, coeffs: KnownCoefficients, gains: BacksteppingGains) -> ControlOutput:
     """Chain-rule-correct adaptive backstepping law (tuning functions) for model (10).
 
     Design (ta = tanh(a x2), sa = 1 − ta², tb = tanh(b x1), Γ = diag(γ, β)); the friction
@@ -370,17 +359,8 @@ def predict_state(x: tuple[float, float, float], theta_hat: tuple[float, float],
     return x1, x2, x3
 
 
-def paper_law(
-    x1: float,
-    x2: float,
-    x3: float,
-    theta1_hat: float,
-    theta2_hat: float,
-    yd: float,
-    coeffs: KnownCoefficients,
-    gains: BacksteppingGains,
-    reading: int = 0,
-) -> ControlOutput:
+def paper_law(x1: float, x2: float, x3: float, theta1_hat: float, theta2_hat: float, yd: float,
+              coeffs: KnownCoefficients, gains: BacksteppingGains, reading: int = 0) -> ControlOutput:
     """Control law (38) and adaptation law (41) exactly as printed in the paper.
 
     For comparison only: this law does not make V' negative definite (its
@@ -428,26 +408,47 @@ def paper_law(
     """
     if reading not in (0, 1):
         raise ValueError("reading must be 0 (eq. 38 literal) or 1 (eq. 37 reading)")
-    a1, a2, a3, a4 = coeffs.a1, coeffs.a2, coeffs.a3, coeffs.a4
-    c1, c2, c3 = gains.c1, gains.c2, gains.c3
+    ta = tanh(gains.a * x2)
+    tb = tanh(gains.b * x1)
+    tanhs = (ta, 1.0 - ta * ta, tb, 1.0 - tb * tb)
+    z1, z2, z3 = _paper_errors(x1, x2, x3, theta1_hat, theta2_hat, yd, tanhs, coeffs, gains)
+    u = _paper_command(x1, x2, x3, theta1_hat, theta2_hat, z2, z3, tanhs, reading, coeffs, gains)
+    a1, a2 = coeffs.a1, coeffs.a2
     gam, bet = gains.gamma, gains.beta
+    dtheta1 = -gam * z3 * a2 * ta - gam * z1 * ta  # (41)
+    dtheta2 = z3 * bet * tb - z1 * bet / a1 * tb  # (41)
+    return ControlOutput(u, z1, z2, z3, dtheta1, dtheta2)
+
+
+def _paper_errors(x1: float, x2: float, x3: float, th1: float, th2: float, yd: float,
+                  tanhs: tuple[float, float, float, float], coeffs: KnownCoefficients,
+                  gains: BacksteppingGains) -> tuple[float, float, float]:
+    """z1 of (11), z2 = x2 − α1 with α1 of (14), z3 = x3 − α2 with α2 of (30) literally (see :func:`paper_law`).
+
+    ``tanhs`` = (ta, sa, tb, sb): tanh(a x2), 1 − ta², tanh(b x1), 1 − tb².
+    """
+    a1 = coeffs.a1
+    c1, c2 = gains.c1, gains.c2
     a, b = gains.a, gains.b
-    th1, th2 = theta1_hat, theta2_hat
-
-    ta = tanh(a * x2)
-    sa = 1.0 - ta * ta
-    tb = tanh(b * x1)
-    sb = 1.0 - tb * tb
-
+    ta, sa, tb, sb = tanhs
     z1 = x1 - yd  # (11)
     alpha1 = -c1 * z1 + th1 * ta + th2 * tb / a1  # (14)
     z2 = x2 - alpha1
     brace = z1 + c1 - b / a1 * th2 * sb - ta - tb / a1 - a * th1 * sa
     alpha2 = -c2 * x2 + c1 * c2 * z1 - c2 * th1 * ta - c2 / a1 * th2 * tb - brace  # (30)
-    z3 = x3 - alpha2
+    return z1, z2, x3 - alpha2
 
+
+def _paper_command(x1: float, x2: float, x3: float, th1: float, th2: float, z2: float, z3: float,
+                   tanhs: tuple[float, float, float, float], reading: int, coeffs: KnownCoefficients,
+                   gains: BacksteppingGains) -> float:
+    """The raw command u [V] of (38) as printed, in the ``reading`` of its last-but-one row (see :func:`paper_law`)."""
+    a1, a2, a3, a4 = coeffs.a1, coeffs.a2, coeffs.a3, coeffs.a4
+    c1, c2, c3 = gains.c1, gains.c2, gains.c3
+    a, b = gains.a, gains.b
+    ta, sa, tb, sb = tanhs
     t_last = ta * ta if reading == 0 else ta
-    u = (
+    return (
         -c3 * z3
         - z2
         - a2 * x2
@@ -466,9 +467,6 @@ def paper_law(
         - c2 * ta
         - c2 / a1 * tb
     ) / a4  # (38)
-    dtheta1 = -gam * z3 * a2 * ta - gam * z1 * ta  # (41)
-    dtheta2 = z3 * bet * tb - z1 * bet / a1 * tb  # (41)
-    return ControlOutput(u, z1, z2, z3, dtheta1, dtheta2)
 
 
 def lyapunov(

@@ -170,6 +170,32 @@ def execute(specs: list[RunSpec], store: ResultStore, client: Client, progress: 
     if not specs:
         return counts
     before = done or Counts()
+    bundle, futures = _submit(specs, client)
+    total = total or len(specs) + before.total
+    bar = tqdm(total=total, initial=before.total, unit="run", disable=None if progress is None else not progress,
+               mininterval=0.5, dynamic_ncols=True)
+    rows = _Rows(store, futures, before, counts, bar, on_rows)
+    try:
+        with stop_requests() if stop is None else contextlib.nullcontext(stop) as requested:
+            pending = as_completed([f for f, _ in futures.values()])
+            while not pending.is_empty() and not requested.requested:
+                if pending.has_ready():
+                    rows.keep(pending.next_batch(block=False))
+                else:
+                    time.sleep(0.05)  # polled: the signal handler only sets the flag
+            if requested.requested:
+                counts.interrupted = True
+                # rows that finished while we waited are kept too; the rest is cancelled
+                rows.keep([f for f, _ in futures.values() if f.status in ("finished", "error")])
+                client.cancel([f for f, _ in futures.values() if f.key not in rows.collected], force=True)
+    finally:
+        bar.close()
+        bundle.release()
+    return counts
+
+
+def _submit(specs: list[RunSpec], client: Client) -> tuple[Future, dict[str, tuple[Future, RunSpec]]]:
+    """The FMUs the runs need, scattered to every worker once, and a task per run: (bundle, key -> (future, spec))."""
     models = {m for s in specs for m in s.scenario.components.values()}
     bundle = client.scatter(worker.FmuBundle.from_dir(models, FMU_DIR), broadcast=True, hash=False)
     token = secrets.token_hex(4)  # task keys unique on a shared scheduler
@@ -177,43 +203,34 @@ def execute(specs: list[RunSpec], store: ResultStore, client: Client, progress: 
     for spec in specs:
         f = client.submit(worker.run, spec, bundle, key=f"sweep-{spec.run_id}-{token}", pure=False)
         futures[f.key] = (f, spec)
-    total = total or len(specs) + before.total
-    bar = tqdm(total=total, initial=before.total, unit="run", disable=None if progress is None else not progress,
-               mininterval=0.5, dynamic_ncols=True)
-    collected: set[str] = set()
+    return bundle, futures
 
-    def tally() -> Counts:  # the sweep's counts: stored before this call, and since
+
+class _Rows:
+    """The rows of finished tasks: each stored once, counted (``counts``), shown on the bar, passed to ``on_rows``."""
+
+    def __init__(self, store: ResultStore, futures: dict[str, tuple[Future, RunSpec]], before: Counts,
+                 counts: Counts, bar: tqdm, on_rows: Callable[[list[dict[str, Any]]], None] | None) -> None:
+        self.store, self.futures, self.before, self.counts, self.bar, self.on_rows = (
+            store, futures, before, counts, bar, on_rows)
+        self.collected: set[str] = set()
+        bar.set_postfix_str(str(self.tally()), refresh=False)
+
+    def tally(self) -> Counts:
+        """The sweep's counts: stored before this call, and since."""
+        before, counts = self.before, self.counts
         return Counts(before.ok + counts.ok, before.diverged + counts.diverged, before.failed + counts.failed)
 
-    bar.set_postfix_str(str(tally()), refresh=False)
-
-    def keep(batch: list[Future]) -> None:
-        rows = [_row_of(f, futures[f.key][1]) for f in batch if f.key not in collected]
+    def keep(self, batch: list[Future]) -> None:
+        """Store the rows of ``batch`` not stored yet."""
+        rows = [_row_of(f, self.futures[f.key][1]) for f in batch if f.key not in self.collected]
         if not rows:
             return
-        store.append(rows)
-        collected.update(f.key for f in batch)
+        self.store.append(rows)
+        self.collected.update(f.key for f in batch)
         for r in rows:
-            counts.add(r["status"])
-        if on_rows:
-            on_rows(rows)
-        bar.set_postfix_str(str(tally()), refresh=False)
-        bar.update(len(rows))
-
-    try:
-        with stop_requests() if stop is None else contextlib.nullcontext(stop) as requested:
-            pending = as_completed([f for f, _ in futures.values()])
-            while not pending.is_empty() and not requested.requested:
-                if pending.has_ready():
-                    keep(pending.next_batch(block=False))
-                else:
-                    time.sleep(0.05)  # polled: the signal handler only sets the flag
-            if requested.requested:
-                counts.interrupted = True
-                # rows that finished while we waited are kept too; the rest is cancelled
-                keep([f for f, _ in futures.values() if f.status in ("finished", "error")])
-                client.cancel([f for f, _ in futures.values() if f.key not in collected], force=True)
-    finally:
-        bar.close()
-        bundle.release()
-    return counts
+            self.counts.add(r["status"])
+        if self.on_rows:
+            self.on_rows(rows)
+        self.bar.set_postfix_str(str(self.tally()), refresh=False)
+        self.bar.update(len(rows))

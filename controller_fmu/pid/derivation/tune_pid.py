@@ -41,7 +41,9 @@ Design method
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -198,18 +200,9 @@ def _bisect(f, a: float, b: float, iters: int = 80) -> float:
     return 0.5 * (a + b)
 
 
-def margins(
-    Kp: float,
-    Ki: float,
-    Kd: float = 0.0,
-    Tf: float = 0.01,
-    output: str = "omega1",
-    params: DriveParameters = RIG,
-    contact: bool = True,
-    delay: float = 0.0,
-    w_range: tuple[float, float] = (1e-3, 1e5),
-    n_points: int = 200_001,
-) -> Margins:
+def margins(Kp: float, Ki: float, Kd: float = 0.0, Tf: float = 0.01, output: str = "omega1",
+            params: DriveParameters = RIG, contact: bool = True, delay: float = 0.0,
+            w_range: tuple[float, float] = (1e-3, 1e5), n_points: int = 200_001) -> Margins:
     """Compute loop margins of the PID on the linearised plant.
 
     The loop is broken at the plant input: L = C(s)*P(s) with
@@ -242,24 +235,44 @@ def margins(
         The margins.
     """
     num_p, den_p = plant_transfer_functions(params, contact)[output]
-    if Kd > 0.0:
-        num_c = np.array([Kp * Tf + Kd, Kp + Ki * Tf, Ki])
-        den_c = np.array([Tf, 1.0, 0.0])
-        num_r = np.polymul([Kp, Ki], [Tf, 1.0])
-    else:
-        num_c = np.array([Kp, Ki])
-        den_c = np.array([1.0, 0.0])
-        num_r = num_c
+    num_c, den_c, num_r = _controller(Kp, Ki, Kd, Tf)
     num_l = np.polymul(num_c, num_p)
     den_l = np.polymul(den_c, den_p)
+    loop = _loop(num_l, den_l, delay)
+    w = np.logspace(math.log10(w_range[0]), math.log10(w_range[1]), n_points)
+    lw = loop(w)
+    crossovers = _gain_crossovers(loop, w, lw)
+    phase_crossovers = _phase_crossovers(loop, w, lw)
+    wc, pm = min(crossovers, key=lambda c: abs(c[1])) if crossovers else (math.nan, math.inf)
+    wpc, gm = min(phase_crossovers, key=lambda c: abs(math.log(c[1]))) if phase_crossovers else (math.nan, math.inf)
+    stable = _closed_loop_stable(num_l, den_l, delay)
+    return Margins(pm_deg=float(pm), wc=float(wc), gm=float(gm),
+                   gm_db=20.0 * math.log10(gm) if math.isfinite(gm) else math.inf, wpc=float(wpc),
+                   ms=float(np.max(np.abs(1.0 / (1.0 + lw)))),
+                   bandwidth=_bandwidth(loop, np.polymul(num_r, num_p), den_l, delay, w) if stable else math.nan,
+                   stable=stable, crossovers=tuple(crossovers), phase_crossovers=tuple(phase_crossovers))
 
+
+def _controller(Kp: float, Ki: float, Kd: float, Tf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """C(s) = Kp + Ki/s + Kd*s/(Tf*s + 1) as (num, den), and the numerator of the reference path Kp + Ki/s over den."""
+    if Kd > 0.0:
+        num_c = np.array([Kp * Tf + Kd, Kp + Ki * Tf, Ki])
+        return num_c, np.array([Tf, 1.0, 0.0]), np.polymul([Kp, Ki], [Tf, 1.0])
+    num_c = np.array([Kp, Ki])
+    return num_c, np.array([1.0, 0.0]), num_c
+
+
+def _loop(num_l: np.ndarray, den_l: np.ndarray, delay: float) -> Callable[[Any], Any]:
+    """L(jw) = num_l/den_l at s = jw, times the delay's exp(-s*delay) (w a number or an array)."""
     def loop(w):
         s = 1j * np.asarray(w)
         return np.polyval(num_l, s) / np.polyval(den_l, s) * np.exp(-s * delay)
 
-    w = np.logspace(math.log10(w_range[0]), math.log10(w_range[1]), n_points)
-    lw = loop(w)
+    return loop
 
+
+def _gain_crossovers(loop: Callable[[Any], Any], w: np.ndarray, lw: np.ndarray) -> list[tuple[float, float]]:
+    """Every ``(wc, pm)``: where |L| crosses 1 on the sweep ``w`` (``lw`` = L there), refined, and its phase margin."""
     def log_mag(lg):
         return math.log(abs(complex(loop(math.exp(lg)))))
 
@@ -271,7 +284,11 @@ def margins(
         pm = math.degrees(np.angle(loop(wc))) + 180.0
         pm = (pm + 180.0) % 360.0 - 180.0  # wrap to [-180, 180)
         crossovers.append((wc, pm))
+    return crossovers
 
+
+def _phase_crossovers(loop: Callable[[Any], Any], w: np.ndarray, lw: np.ndarray) -> list[tuple[float, float]]:
+    """Every ``(wp, gm)``: where L crosses the negative real axis on the sweep ``w``, refined, and its gain margin."""
     def imag(lg):
         return float(np.imag(loop(math.exp(lg))))
 
@@ -284,63 +301,33 @@ def margins(
         # Skip passages through the origin (undamped anti-resonance zeros).
         if lp.real < 0.0 and abs(lp) > 1e-12 * scale:
             phase_crossovers.append((wp, 1.0 / abs(lp)))
+    return phase_crossovers
 
-    if crossovers:
-        wc, pm = min(crossovers, key=lambda c: abs(c[1]))
-    else:
-        wc, pm = math.nan, math.inf
-    if phase_crossovers:
-        wpc, gm = min(phase_crossovers, key=lambda c: abs(math.log(c[1])))
-    else:
-        wpc, gm = math.nan, math.inf
 
-    ms = float(np.max(np.abs(1.0 / (1.0 + lw))))
-
+def _closed_loop_stable(num_l: np.ndarray, den_l: np.ndarray, delay: float) -> bool:
+    """All poles of 1 + L in the open left half plane (the delay as its Padé approximant)."""
     if delay > 0.0:
         num_d, den_d = _pade(delay)
         char = np.polyadd(np.polymul(den_l, den_d), np.polymul(num_l, num_d))
     else:
         char = np.polyadd(den_l, num_l)
-    stable = bool(np.all(np.real(np.roots(char)) < 0.0))
+    return bool(np.all(np.real(np.roots(char)) < 0.0))
 
-    bandwidth = math.nan
-    if stable:
-        num_ry = np.polymul(num_r, num_p)
 
-        def t_ry(wq):
-            s = 1j * np.asarray(wq)
-            lq = loop(wq)
-            return (
-                np.polyval(num_ry, s)
-                / np.polyval(den_l, s)
-                * np.exp(-s * delay)
-                / (1.0 + lq)
-            )
+def _bandwidth(loop: Callable[[Any], Any], num_ry: np.ndarray, den_l: np.ndarray, delay: float,
+               w: np.ndarray) -> float:
+    """-3 dB bandwidth of the closed loop r -> y [rad/s] (its numerator ``num_ry`` over ``den_l``), nan if none."""
+    def t_ry(wq):
+        s = 1j * np.asarray(wq)
+        lq = loop(wq)
+        return np.polyval(num_ry, s) / np.polyval(den_l, s) * np.exp(-s * delay) / (1.0 + lq)
 
-        level = abs(complex(t_ry(w[0]))) / math.sqrt(2.0)
-        below = np.nonzero(np.abs(t_ry(w)) < level)[0]
-        if below.size and below[0] > 0:
-            k = below[0]
-            bandwidth = math.exp(
-                _bisect(
-                    lambda lg: abs(complex(t_ry(math.exp(lg)))) - level,
-                    math.log(w[k - 1]),
-                    math.log(w[k]),
-                )
-            )
-
-    return Margins(
-        pm_deg=float(pm),
-        wc=float(wc),
-        gm=float(gm),
-        gm_db=20.0 * math.log10(gm) if math.isfinite(gm) else math.inf,
-        wpc=float(wpc),
-        ms=ms,
-        bandwidth=bandwidth,
-        stable=stable,
-        crossovers=tuple(crossovers),
-        phase_crossovers=tuple(phase_crossovers),
-    )
+    level = abs(complex(t_ry(w[0]))) / math.sqrt(2.0)
+    below = np.nonzero(np.abs(t_ry(w)) < level)[0]
+    if not (below.size and below[0] > 0):
+        return math.nan
+    k = below[0]
+    return math.exp(_bisect(lambda lg: abs(complex(t_ry(math.exp(lg)))) - level, math.log(w[k - 1]), math.log(w[k])))
 
 
 def max_stable_gain(
