@@ -234,69 +234,79 @@ RIG_BARS = (
 #: The variants the rig's bars read.
 BAR_VARIANTS = (f"paper-{BAR_CPR}", f"tracking-{BAR_CPR}", "tracking-exact")
 
-SCENARIOS: dict[str, Scenario] = {
-    s.name: s
-    for s in (
-        Scenario(
-            "paper",
-            "The paper's experiment (Fig. 3): y_d = 10 rad/s, PID for 50 s, then the corrected adaptive "
-            "backstepping for 50 s.",
-            T_STOP,
-            {**PAPER_REFERENCE, **SWITCHED},
-            SWITCHED_PHASES,
-            criteria=HOLDS_THE_BAND,
-        ),
-        Scenario(
-            "paper-as-printed",
-            "As 'paper', with the control law (38) and adaptation law (41) exactly as printed.",
-            T_STOP,
-            {**PAPER_REFERENCE, **SWITCHED, "abc.variant": 1},
-            SWITCHED_PHASES,
-            criteria=("diverges",),
-        ),
-        Scenario(
-            "tracking",
-            "A sine reference y_d = 10*sin(2*pi*t/10) rad/s that reverses through zero speed, crossing the "
-            "backlash gap and the stiction: PID for 50 s, then adaptive backstepping.",
-            T_STOP,
-            {**TRACKING_REFERENCE, **SWITCHED},
-            SWITCHED_PHASES,
-            criteria=("ABC.rms_settled < 0.05", f"ABC.saturated < {SATURATED_PERCENT:g}"),
-        ),
-        Scenario(
-            "disturbance",
-            "y_d = 10 rad/s with a load torque step of 0.03 N·m on 20-45 s (PID) and on 70-95 s (backstepping).",
-            T_STOP,
-            {**PAPER_REFERENCE, "ref.M_step": 0.03, "ref.t_load": 20.0, "ref.load_period": 50.0,
-             **SWITCHED},
-            SWITCHED_PHASES,
-            criteria=("ABC.recovery < 0.2", "ABC.saturated <= 0"),
-        ),
-        Scenario(
-            "backlash-width",
-            "The paper's experiment for several backlash half-widths delta (0 to 0.03 rad); the controller's "
-            "estimate is bounded by theta1_max = 0.03 rad (a*theta1_max < 1).",
-            T_STOP,
-            {**PAPER_REFERENCE, **SWITCHED},
-            SWITCHED_PHASES,
-            variants=tuple((f"delta={d:g}", {"plant.delta": d}) for d in (0.0, 0.01, 0.02, 0.03)),
-            criteria=HOLDS_THE_BAND,
-        ),
-        Scenario(
-            "rig",
-            "'paper' and 'tracking' on a rig's sensors: encoders of 4096 and 1024 lines on q1 and q2, no "
-            "tachometer, sampled at 1 kHz with one step of delay; both controllers read the DriveObserver's "
-            "estimates. The -exact variants are the same runs on the plant's true state.",
-            T_STOP,
-            {**SWITCHED},
-            SWITCHED_PHASES,
-            variants=_rig_variants(),
-            components=dict(RIG_COMPONENTS),
-            connections=RIG_CONNECTIONS,
-            record=RIG_RECORD,
-            variant_wiring={"paper-exact": "exact", "tracking-exact": "exact"},
-            report="rig",
-            criteria=RIG_BARS,
-        ),
-    )
-}
+def by_name(*entries: Any) -> dict[str, Any]:
+    """A catalog: the ``entries`` (scenarios, studies) keyed by their ``name``, in their order.
+
+    Raises ValueError for a name given twice (a later entry would silently replace the first).
+    """
+    catalog: dict[str, Any] = {}
+    for entry in entries:
+        if entry.name in catalog:
+            raise ValueError(f"two entries are named {entry.name!r}")
+        catalog[entry.name] = entry
+    return catalog
+
+
+SCENARIOS: dict[str, Scenario] = by_name(
+    Scenario(
+        "paper",
+        "The paper's experiment (Fig. 3): y_d = 10 rad/s, PID for 50 s, then the corrected adaptive "
+        "backstepping for 50 s.",
+        T_STOP,
+        {**PAPER_REFERENCE, **SWITCHED},
+        SWITCHED_PHASES,
+        criteria=HOLDS_THE_BAND,
+    ),
+    Scenario(
+        "paper-as-printed",
+        "As 'paper', with the control law (38) and adaptation law (41) exactly as printed.",
+        T_STOP,
+        {**PAPER_REFERENCE, **SWITCHED, "abc.variant": 1},
+        SWITCHED_PHASES,
+        criteria=("diverges",),
+    ),
+    Scenario(
+        "tracking",
+        "A sine reference y_d = 10*sin(2*pi*t/10) rad/s that reverses through zero speed, crossing the "
+        "backlash gap and the stiction: PID for 50 s, then adaptive backstepping.",
+        T_STOP,
+        {**TRACKING_REFERENCE, **SWITCHED},
+        SWITCHED_PHASES,
+        criteria=("ABC.rms_settled < 0.05", f"ABC.saturated < {SATURATED_PERCENT:g}"),
+    ),
+    Scenario(
+        "disturbance",
+        "y_d = 10 rad/s with a load torque step of 0.03 N·m on 20-45 s (PID) and on 70-95 s (backstepping).",
+        T_STOP,
+        {**PAPER_REFERENCE, "ref.M_step": 0.03, "ref.t_load": 20.0, "ref.load_period": 50.0,
+         **SWITCHED},
+        SWITCHED_PHASES,
+        criteria=("ABC.recovery < 0.2", "ABC.saturated <= 0"),
+    ),
+    Scenario(
+        "backlash-width",
+        "The paper's experiment for several backlash half-widths delta (0 to 0.03 rad); the controller's "
+        "estimate is bounded by theta1_max = 0.03 rad (a*theta1_max < 1).",
+        T_STOP,
+        {**PAPER_REFERENCE, **SWITCHED},
+        SWITCHED_PHASES,
+        variants=tuple((f"delta={d:g}", {"plant.delta": d}) for d in (0.0, 0.01, 0.02, 0.03)),
+        criteria=HOLDS_THE_BAND,
+    ),
+    Scenario(
+        "rig",
+        "'paper' and 'tracking' on a rig's sensors: encoders of 4096 and 1024 lines on q1 and q2, no "
+        "tachometer, sampled at 1 kHz with one step of delay; both controllers read the DriveObserver's "
+        "estimates. The -exact variants are the same runs on the plant's true state.",
+        T_STOP,
+        {**SWITCHED},
+        SWITCHED_PHASES,
+        variants=_rig_variants(),
+        components=dict(RIG_COMPONENTS),
+        connections=RIG_CONNECTIONS,
+        record=RIG_RECORD,
+        variant_wiring={"paper-exact": "exact", "tracking-exact": "exact"},
+        report="rig",
+        criteria=RIG_BARS,
+    ),
+)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from scenarios.catalog import SCENARIOS, Phase, Scenario
+from scenarios.catalog import SCENARIOS, Phase, Scenario, by_name
 from scenarios.cli import main
 from scenarios.criteria import CriterionError, judge, parse
 from scenarios.report.metrics import METRIC_NAMES, PhaseMetrics
@@ -78,6 +78,12 @@ def test_every_catalog_scenario_declares_criteria_that_parse():
         assert s.criteria, s.name
         for text in s.criteria:
             parse(text, [p.label for p in s.phases], s.labels)
+
+
+def test_a_catalog_refuses_a_name_given_twice():
+    assert list(by_name(SCENARIOS["paper"], SCENARIOS["rig"])) == ["paper", "rig"]
+    with pytest.raises(ValueError, match="'paper'"):
+        by_name(SCENARIOS["paper"], SCENARIOS["rig"], SCENARIOS["paper"])
 
 
 # ------------------------------------------------------------------------------------------------ check, CLI

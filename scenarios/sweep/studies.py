@@ -17,7 +17,7 @@ import numpy as np
 
 from fmu_common import rig
 
-from ..catalog import SCENARIOS, Scenario
+from ..catalog import SCENARIOS, Scenario, by_name
 
 #: Significant digits a grid value is rounded to, so ``0:0.04:9`` gives 0.015, not 0.015000000000000001
 #: (and the run ids do not hang on the last bit of a linspace).
@@ -168,29 +168,26 @@ class Study:
 _MISMATCH = {f"plant.{k}": relative(v, 0.2) for k, v in (("J1", rig.J1), ("J2", rig.J2), ("C", rig.C),
                                                               ("km", rig.KM))}
 
-STUDIES: dict[str, Study] = {
-    s.name: s
-    for s in (
-        Study(
-            "backlash-friction",
-            "The paper's experiment over the backlash half-gap delta (0 to 0.04 rad) and the load's Coulomb "
-            "friction alpha (0 to 0.15 N·m): PID against the corrected backstepping, and where the law as "
-            "printed diverges.",
-            ("paper", "paper-as-printed"),
-            grid={"plant.delta": axis(0.0, 0.04, 9), "plant.alpha": axis(0.0, 0.15, 6)},
-            panels=(("paper", "PID"), ("paper", "ABC"), ("paper-as-printed", "ABC")),
-        ),
-        Study(
-            "mismatch",
-            "Monte Carlo over the plant's J1, J2, C and km, uniform within ±20 % of the rig's values, while "
-            "the controllers keep the nominal ones; on the constant reference and on the reversing one.",
-            ("paper", "tracking"),
-            samples=_MISMATCH,
-            n_samples=50,
-            seed=1,
-        ),
-    )
-}
+STUDIES: dict[str, Study] = by_name(
+    Study(
+        "backlash-friction",
+        "The paper's experiment over the backlash half-gap delta (0 to 0.04 rad) and the load's Coulomb "
+        "friction alpha (0 to 0.15 N·m): PID against the corrected backstepping, and where the law as "
+        "printed diverges.",
+        ("paper", "paper-as-printed"),
+        grid={"plant.delta": axis(0.0, 0.04, 9), "plant.alpha": axis(0.0, 0.15, 6)},
+        panels=(("paper", "PID"), ("paper", "ABC"), ("paper-as-printed", "ABC")),
+    ),
+    Study(
+        "mismatch",
+        "Monte Carlo over the plant's J1, J2, C and km, uniform within ±20 % of the rig's values, while "
+        "the controllers keep the nominal ones; on the constant reference and on the reversing one.",
+        ("paper", "tracking"),
+        samples=_MISMATCH,
+        n_samples=50,
+        seed=1,
+    ),
+)
 
 
 def study(name: str) -> Study:
