@@ -51,6 +51,11 @@ def extract(fmu: Path, into: Path) -> Extracted:
                      {v.name: v.valueReference for v in md.modelVariables}, outputs)
 
 
+def extract_all(fmus: dict[str, Path], root: Path) -> dict[str, Extracted]:
+    """Unzip every FMU of ``fmus`` (model identifier -> path) into a folder of its own below ``root``."""
+    return {name: extract(path, root / name) for name, path in fmus.items()}
+
+
 @dataclass
 class Run:
     """What the host printed: per command its status (and value), the rows of ``run:``, the log lines."""

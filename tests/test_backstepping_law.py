@@ -28,6 +28,14 @@ from fmu_common.ode import rk4
 N_STATES = 2000
 RIG = rig.KNOWN
 THETA_RIG = (rig.THETA1, rig.THETA2)
+COEFFS = bs.KnownCoefficients.from_plant(**RIG)  # the rig's known coefficients
+GAINS = bs.BacksteppingGains()  # the default gains
+
+
+def _state(rng: np.random.Generator, speed: float = 15.0, twist: float = 0.06,
+           rate: float = 5.0) -> tuple[float, float, float]:
+    """A random state (x1 = ω2 [rad/s], x2 [rad], x3 [rad/s]), uniform within ±speed, ±twist, ±rate."""
+    return rng.uniform(-speed, speed), rng.uniform(-twist, twist), rng.uniform(-rate, rate)
 
 
 class Dual:
@@ -130,7 +138,7 @@ def _random_case(rng):
         kappa=float(rng.choice([0.0, 1.0, rng.uniform(0.0, 1.0)])),
     )
     bs.validate_gains(gains)
-    x = (rng.uniform(-50.0, 50.0), rng.uniform(-0.2, 0.2), rng.uniform(-30.0, 30.0))
+    x = _state(rng, 50.0, 0.2, 30.0)
     theta_hat = (rng.uniform(0.001, 0.999) * gains.theta1_max, rng.uniform(0.1, 50.0))
     ref = (rng.uniform(-30, 30), rng.uniform(-50, 50), rng.uniform(-200, 200), rng.uniform(-1e3, 1e3))
     if rng.uniform() < 0.25:  # a set point: the generated law's functions for a constant reference
@@ -304,17 +312,15 @@ def test_paper_law_fails_lyapunov_identity():
 
 def test_paper_readings_differ_only_in_printed_tanh_power():
     """reading 0 and 1 differ by 2a²θ̂1 sech²(a x2)(tanh - tanh²)/a4 in u."""
-    coeffs = bs.KnownCoefficients.from_plant(**RIG)
-    gains = bs.BacksteppingGains()
     x1, x2, x3, t1, t2, yd = 5.0, 0.03, 1.0, 0.02, 25.0, 10.0
-    o0 = bs.paper_law(x1, x2, x3, t1, t2, yd, coeffs, gains, reading=0)
-    o1 = bs.paper_law(x1, x2, x3, t1, t2, yd, coeffs, gains, reading=1)
-    ta = math.tanh(gains.a * x2)
-    expected = 2 * gains.a**2 * t1 * (1 - ta**2) * (ta - ta**2) / coeffs.a4
+    o0 = bs.paper_law(x1, x2, x3, t1, t2, yd, COEFFS, GAINS, reading=0)
+    o1 = bs.paper_law(x1, x2, x3, t1, t2, yd, COEFFS, GAINS, reading=1)
+    ta = math.tanh(GAINS.a * x2)
+    expected = 2 * GAINS.a**2 * t1 * (1 - ta**2) * (ta - ta**2) / COEFFS.a4
     assert o0.u - o1.u == pytest.approx(expected, rel=1e-12)
     assert o0[1:] == o1[1:]
     with pytest.raises(ValueError):
-        bs.paper_law(x1, x2, x3, t1, t2, yd, coeffs, gains, reading=2)
+        bs.paper_law(x1, x2, x3, t1, t2, yd, COEFFS, GAINS, reading=2)
 
 
 # ---------------------------------------------------------------- projection and validation
@@ -324,7 +330,7 @@ def _at_bounds(gains, n, seed):
     """Random states with θ̂1 on a bound of [0, θ1_max] or θ̂2 = 0, alternately."""
     rng = np.random.default_rng(seed)
     for i in range(n):
-        x = (rng.uniform(-15, 15), rng.uniform(-0.06, 0.06), rng.uniform(-5, 5))
+        x = _state(rng)
         th = ((0.0, gains.theta1_max)[i % 2], rng.uniform(1.0, 50.0)) if i % 3 else (rng.uniform(0, 0.03), 0.0)
         ref = (rng.uniform(-10, 10), rng.uniform(-10, 10), rng.uniform(-10, 10), rng.uniform(-10, 10))
         yield x, th, ref
@@ -351,9 +357,8 @@ def test_the_folded_variants_are_the_general_law():
 
 def test_the_law_projects_the_rates_outward_only():
     """r = Proj(Γτ3): zero where the estimate is on a bound and Γτ3 points out, Γτ3 otherwise (project_rate)."""
-    coeffs = bs.KnownCoefficients.from_plant(**RIG)
     gains = bs.BacksteppingGains(gamma=1e-3, beta=100.0)
-    block = BacksteppingLaw(coeffs, gains, u_max=math.inf)
+    block = BacksteppingLaw(COEFFS, gains, u_max=math.inf)
     seen = set()
     for x, th, ref in _at_bounds(gains, 600, 1):
         out = block.evaluate(x, th, ref)
@@ -371,22 +376,21 @@ def test_the_command_cancels_the_projected_rate():
     """With θ = θ̂ and θ̂' = r (the applied rate), z1 z1'/a1 + z2 z2' + z3 z3' = −Σ ci zi² − κ term
     − z2 ∂α1/∂θ̂ (r − Γτ3): the z3 channel stays exact while the projection is active (u uses r),
     the step-2 term is all that is left."""
-    coeffs = bs.KnownCoefficients.from_plant(**RIG)
     gains = bs.BacksteppingGains(gamma=1e-3, beta=100.0, kappa=0.5)
-    block = BacksteppingLaw(coeffs, gains)
+    block = BacksteppingLaw(COEFFS, gains)
     active = 0
     for x, th, ref in _at_bounds(gains, 300, 2):
         out = block.evaluate(x, th, ref)
         u, z, r = out[0], out[1:4], out[6:8]
-        xdot = _plant(x, th, u, coeffs, gains)
+        xdot = _plant(x, th, u, COEFFS, gains)
         sd = [Dual(v, dv) for v, dv in zip((*x, *th, *ref), (*xdot, *r, *ref[1:], 0.0), strict=True)]
         od = block.evaluate(sd[:3], sd[3:5], sd[5:])
-        w = z[0] * od[1].b / coeffs.a1 + z[1] * od[2].b + z[2] * od[3].b
+        w = z[0] * od[1].b / COEFFS.a1 + z[1] * od[2].b + z[2] * od[3].b
         ta, tp = math.tanh(gains.a * x[1]), math.tanh(gains.b * (x[0] - gains.kappa * z[0]))
-        left = z[1] * (ta * (r[0] - out[4]) + tp / coeffs.a1 * (r[1] - out[5]))
+        left = z[1] * (ta * (r[0] - out[4]) + tp / COEFFS.a1 * (r[1] - out[5]))
         want = (-(gains.c1 * z[0] ** 2 + gains.c2 * z[1] ** 2 + gains.c3 * z[2] ** 2)
-                - _kappa_term(x[0], ref[0], th[1], coeffs, gains) - left)
-        scale = abs(want) + abs(left) + abs(z[2]) * (abs(xdot[2]) + abs(coeffs.a4 * u)) + abs(z[1] * xdot[1])
+                - _kappa_term(x[0], ref[0], th[1], COEFFS, gains) - left)
+        scale = abs(want) + abs(left) + abs(z[2]) * (abs(xdot[2]) + abs(COEFFS.a4 * u)) + abs(z[1] * xdot[1])
         assert abs(w - want) <= 1e-9 * scale
         active += left != 0.0
     assert active > 50  # the projection was active at many of them
@@ -394,21 +398,19 @@ def test_the_command_cancels_the_projected_rate():
 
 def test_prediction_is_rk4_of_the_design_model():
     """predict_state, RK4 written out with model (10) in its stages, is fmu_common.ode.rk4 of the model, bit for bit."""
-    coeffs = bs.KnownCoefficients.from_plant(**RIG)
-    gains = bs.BacksteppingGains()
     rng = np.random.default_rng(4)
     for n in range(5):
-        x = (rng.uniform(-15, 15), rng.uniform(-0.06, 0.06), rng.uniform(-5, 5))
+        x = _state(rng)
         th, cmds = (rng.uniform(0, 0.03), rng.uniform(0, 50)), tuple(rng.uniform(-10, 10, n))
         want = x
         for u in cmds:
             def rhs(x1, x2, x3, u=u, th=th):
-                s = x2 - th[0] * math.tanh(gains.a * x2)
-                f = th[1] * math.tanh(gains.b * x1)
-                return coeffs.a1 * s - f, x3, coeffs.a2 * s + f + coeffs.a4 * u - coeffs.a3 * (x1 + x3)
+                s = x2 - th[0] * math.tanh(GAINS.a * x2)
+                f = th[1] * math.tanh(GAINS.b * x1)
+                return COEFFS.a1 * s - f, x3, COEFFS.a2 * s + f + COEFFS.a4 * u - COEFFS.a3 * (x1 + x3)
 
             want = rk4(rhs, want, 1e-3)
-        assert bs.predict_state(x, th, cmds, 1e-3, coeffs, gains) == want
+        assert bs.predict_state(x, th, cmds, 1e-3, COEFFS, GAINS) == want
 
 
 def test_generated_law_imports_only_math():
@@ -434,11 +436,11 @@ def test_adaptation_keeps_the_estimates_in_their_box():
     A fast θ̂1 adaptation drives the estimate into both of its bounds at random states.
     """
     gains = bs.BacksteppingGains(gamma=1.0, beta=1.0)
-    law = BacksteppingLaw(bs.KnownCoefficients.from_plant(**RIG), gains, u_max=math.inf)
+    law = BacksteppingLaw(COEFFS, gains, u_max=math.inf)
     rng = np.random.default_rng(3)
     theta, at_bound = (0.015, 10.0), set()
     for _ in range(2000):
-        x = (rng.uniform(-15, 15), rng.uniform(-0.06, 0.06), rng.uniform(-1, 1))
+        x = _state(rng, rate=1.0)
         theta = law.advance(x, theta, Reference(10.0), 1e-3)
         assert 0.0 <= theta[0] <= gains.theta1_max and theta[1] >= 0.0, theta
         at_bound |= {b for b in (0.0, gains.theta1_max) if theta[0] == b}
@@ -446,7 +448,7 @@ def test_adaptation_keeps_the_estimates_in_their_box():
 
 
 def test_adaptation_frozen_while_saturated_or_slow():
-    block = BacksteppingLaw(bs.KnownCoefficients.from_plant(**RIG), bs.BacksteppingGains(), u_max=10.0)
+    block = BacksteppingLaw(COEFFS, GAINS, u_max=10.0)
     out, th, ref = (12.0, 1.0, 0.0, 0.0, 0.5, -3.0, 0.5, -3.0), (0.01, 10.0), Reference(10.0)
     assert block.advance((5.0, 0.0, 0.0), th, ref, 0.01, out) == th  # |u| > u_max
     assert block.advance((5.0, 0.0, 0.0), th, ref, 0.01, (9.0, *out[1:])) == (0.01 + 0.005, 10.0 - 0.03)
@@ -457,16 +459,14 @@ def test_adaptation_frozen_while_saturated_or_slow():
 
 def test_law_finite_on_the_projection_box_and_singular_beyond():
     """a·θ1_max < 1 is what keeps D = 1 - a θ̂1 sech²(a x2) > 0, i.e. α2 finite."""
-    coeffs = bs.KnownCoefficients.from_plant(**RIG)
-    gains = bs.BacksteppingGains()
     rng = np.random.default_rng(5)
     for _ in range(200):
-        x = (rng.uniform(-50, 50), rng.uniform(-0.2, 0.2), rng.uniform(-30, 30))
-        for th1 in (0.0, gains.theta1_max):
-            assert math.isfinite(bs.corrected_law(*x, th1, 25.0, 10.0, 0, 0, 0, coeffs, gains).u)
+        x = _state(rng, 50.0, 0.2, 30.0)
+        for th1 in (0.0, GAINS.theta1_max):
+            assert math.isfinite(bs.corrected_law(*x, th1, 25.0, 10.0, 0, 0, 0, COEFFS, GAINS).u)
     # At x2 = 0, D = 1 - a θ̂1 -> 0 as θ̂1 -> 1/a: the command grows without bound.
-    big = bs.BacksteppingGains(theta1_max=0.999 / gains.a)
-    u = [abs(bs.corrected_law(5.0, 0.0, 1.0, (1 - eps) / gains.a, 25.0, 10.0, 0, 0, 0, coeffs, big).u)
+    big = bs.BacksteppingGains(theta1_max=0.999 / GAINS.a)
+    u = [abs(bs.corrected_law(5.0, 0.0, 1.0, (1 - eps) / GAINS.a, 25.0, 10.0, 0, 0, 0, COEFFS, big).u)
          for eps in (1e-1, 1e-2, 1e-3)]
     assert u[2] > 100 * u[0]
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -31,16 +30,6 @@ def test_outputs_are_the_signals(fmus):
         assert res["M_load"][k] == load_torque(float(t), p)
 
 
-def _old_reference_signals(t: float, p: ReferenceParameters) -> tuple[float, float, float, float]:
-    """The reference law as it was before the profile (a frozen copy): the FMU must still give exactly this."""
-    if t < p.t_ref or p.amplitude == 0.0:
-        return p.y0, 0.0, 0.0, 0.0
-    w = 2.0 * math.pi / p.period
-    s, c = math.sin(w * (t - p.t_ref)), math.cos(w * (t - p.t_ref))
-    A = p.amplitude
-    return p.y0 + A * s, A * w * c, -A * w * w * s, -A * w**3 * c
-
-
 def _run(inst: Instance, n: int) -> list[tuple[float, list[float]]]:
     """Steps of H from 0, driven here: the FMU's time after step k is k*H + H, computed alike here."""
     out = []
@@ -51,7 +40,8 @@ def _run(inst: Instance, n: int) -> list[tuple[float, list[float]]]:
 
 
 @pytest.mark.parametrize("set_empty", [False, True])
-def test_an_empty_profile_is_the_old_reference_bit_for_bit(fmus, set_empty):
+def test_an_empty_profile_is_the_sine_law_bit_for_bit(fmus, set_empty):
+    """Without a profile (never set, or set to "") the FMU gives reference_signals' sine exactly."""
     start = {"y0": -3.0, "amplitude": 2.5, "period": 0.7, "t_ref": 0.13, "M_step": 0.02, "t_load": 0.3}
     inst = Instance(fmus["ReferenceGenerator"])
     inst.fmu.setupExperiment(startTime=0.0)
@@ -64,7 +54,7 @@ def test_an_empty_profile_is_the_old_reference_bit_for_bit(fmus, set_empty):
     inst.initialized = True
     p = ReferenceParameters(**start)
     for t, got in _run(inst, 1000):
-        assert got == [*_old_reference_signals(t, p), load_torque(t, p)], t
+        assert got == [*reference_signals(t, p), load_torque(t, p)], t
     inst.free()
 
 

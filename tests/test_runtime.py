@@ -51,20 +51,6 @@ LIBRARIES = _pyenv_libraries()
 SYSTEM_LIBPYTHON = next(iter(sorted(glob.glob("/usr/lib/x86_64-linux-gnu/libpython3.1[1-3].so.1.0"))), None)
 
 
-@pytest.fixture(scope="module")
-def host(tmp_path_factory):
-    exe = c_host.build(tmp_path_factory.mktemp("host"))
-    if exe is None:
-        pytest.skip("no C compiler (gcc)")
-    return exe
-
-
-@pytest.fixture(scope="module")
-def extracted(fmus, tmp_path_factory):
-    root = tmp_path_factory.mktemp("extracted")
-    return {name: c_host.extract(fmus[name], root / name) for name in NAMES}
-
-
 def script(fmu: c_host.Extracted, instance: str | None = None) -> list[str]:
     """Initialize with INPUTS, run STEPS steps recording every Real output, free; for ``instance`` if named."""
     sets = [f"real:{fmu.vr[k]}={v!r}" for k, v in INPUTS[fmu.model].items()]

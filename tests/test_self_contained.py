@@ -174,23 +174,9 @@ def built(fmus, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def host(tmp_path_factory):
-    exe = c_host.build(tmp_path_factory.mktemp("sc_host"))
-    if exe is None:
-        pytest.skip("no C compiler (gcc: apt install gcc)")
-    return exe
-
-
-@pytest.fixture(scope="module")
-def extracted(built, tmp_path_factory):
-    root = tmp_path_factory.mktemp("sc_extracted")
-    return {name: c_host.extract(built[name], root / name) for name in NAMES}
-
-
-@pytest.fixture(scope="module")
-def normal_extracted(fmus, tmp_path_factory):
-    root = tmp_path_factory.mktemp("normal_extracted")
-    return {name: c_host.extract(fmus[name], root / name) for name in NAMES}
+def bundled(built, tmp_path_factory):
+    """The self-contained FMUs, unzipped for the C host (``extracted``: the normal ones)."""
+    return c_host.extract_all(built, tmp_path_factory.mktemp("sc_extracted"))
 
 
 @pytest.fixture(scope="module")
@@ -328,13 +314,13 @@ def test_hiding_leaves_no_python(hidden):
 @needs_namespace
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["DrivePlant", "ClosedLoop"])
-def test_a_c_host_with_no_python_on_the_machine_gives_fmpys_results(fmus, host, extracted, hidden, name):
+def test_a_c_host_with_no_python_on_the_machine_gives_fmpys_results(fmus, host, bundled, hidden, name):
     """The project's C host, Python hidden, env -i: the self-contained FMU's results are FMPy's, bit for bit.
 
     The C host steps on fmpy.simulate_fmu's grid (from n*H, of (n+1)*H - n*H), and the arithmetic is
     the same (the same CPython, the same libm), so the bits are the same.
     """
-    fmu = extracted[name]
+    fmu = bundled[name]
     run = c_host.run(host, [(fmu, "c")], [*simulate_commands(fmu)[:-1], "pythons", "libpythons", "free"],
                      prefix=hidden.prefix())
     assert run.returncode == 0 and run.answer("instantiate") == "ok", run.stdout[-3000:]
@@ -349,9 +335,9 @@ def test_a_c_host_with_no_python_on_the_machine_gives_fmpys_results(fmus, host, 
 
 @needs_namespace
 @pytest.mark.slow
-def test_without_its_bundle_it_fails_there_with_one_line(host, extracted, hidden, tmp_path):
+def test_without_its_bundle_it_fails_there_with_one_line(host, bundled, hidden, tmp_path):
     """The proof that the hiding works: the same FMU without resources/python/ finds no Python."""
-    bare = without_bundle(extracted["DrivePlant"], tmp_path / "bare")
+    bare = without_bundle(bundled["DrivePlant"], tmp_path / "bare")
     run = c_host.run(host, [(bare, "c")], ["init"], prefix=hidden.prefix())
     assert run.returncode == 2 and run.answer("instantiate") == "NULL", run.stdout[-3000:]
     (line,) = run.log
@@ -362,7 +348,7 @@ def test_without_its_bundle_it_fails_there_with_one_line(host, extracted, hidden
 
 @needs_namespace
 @pytest.mark.slow
-def test_the_interpreter_takes_nothing_from_the_environment(host, extracted, hidden, tmp_path):
+def test_the_interpreter_takes_nothing_from_the_environment(host, bundled, hidden, tmp_path):
     """PYTHONPATH, PYTHONHOME, a user site and PYTHONSTARTUP that would break any interpreter: not taken in."""
     trap = tmp_path / "trap"
     for module in ("math.py", "pickle.py", "encodings/__init__.py", "usercustomize.py", "sitecustomize.py"):
@@ -372,17 +358,17 @@ def test_the_interpreter_takes_nothing_from_the_environment(host, extracted, hid
     (trap / "lib" / "python3.11" / "site-packages" / "usercustomize.py").write_text("raise SystemExit(1)\n")
     env = {"PYTHONPATH": str(trap), "PYTHONHOME": str(trap), "PYTHONUSERBASE": str(trap), "HOME": str(trap),
            "PYTHONSTARTUP": str(trap / "math.py")}
-    plant = extracted["DrivePlant"]
+    plant = bundled["DrivePlant"]
     run = c_host.run(host, [(plant, "c")], simulate_commands(plant, 5), prefix=hidden.prefix(env))
     assert run.answer("instantiate") == "ok" and run.answer("run") == "0", run.stdout[-3000:]
 
 
 @needs_namespace
 @pytest.mark.slow
-def test_five_self_contained_fmus_share_one_interpreter(host, extracted, hidden):
+def test_five_self_contained_fmus_share_one_interpreter(host, bundled, hidden):
     """The five FMUs of `paper` in one C host, loaded one after the other and at once: one libpython."""
     for parallel in (False, True):
-        run = c_host.run(host, [(extracted[n], n) for n in PAPER],
+        run = c_host.run(host, [(bundled[n], n) for n in PAPER],
                          [*(f"@{n}:{c}" for n in PAPER for c in ["init", "exit", "dostep:0:0.001"]), "pythons"],
                          prefix=hidden.prefix(), parallel=parallel)
         assert [a for _, c, a in run.statuses if c == "instantiate"] == ["ok"] * 5, run.stdout[-3000:]
@@ -404,9 +390,9 @@ def _bad_input(fmu: c_host.Extracted) -> list[str]:
 @needs_namespace
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
-def test_bad_input_gives_the_statuses_of_the_normal_fmu(host, extracted, normal_extracted, hidden, name):
+def test_bad_input_gives_the_statuses_of_the_normal_fmu(host, bundled, extracted, hidden, name):
     """The same script on the normal FMU (its building Python) and on the self-contained one (Python hidden)."""
-    fmu, normal = extracted[name], normal_extracted[name]
+    fmu, normal = bundled[name], extracted[name]
     commands = _bad_input(fmu)
     want = c_host.run(host, [(normal, "c")], commands)
     got = c_host.run(host, [(fmu, "c")], commands, prefix=hidden.prefix())
@@ -533,9 +519,9 @@ print(sorted({{line.split()[-1] for line in maps if "/libpython3" in line}}))
 
 @pytest.mark.slow
 @pytest.mark.skipif("3.12" not in PYENV, reason="needs a CPython 3.12 with its shared library (pyenv install 3.12)")
-def test_a_312_host_runs_the_fmu_built_with_311(extracted):
+def test_a_312_host_runs_the_fmu_built_with_311(bundled):
     """The FMU's Python code is version-independent (.py, tested on 3.11-3.13): a 3.12 host's interpreter runs it."""
-    proc = _ctypes_host(PYENV["3.12"], extracted["DrivePlant"])
+    proc = _ctypes_host(PYENV["3.12"], bundled["DrivePlant"])
     assert "instantiate ok" in proc.stdout and "statuses [0, 0, 0, 0]" in proc.stdout, proc.stdout + proc.stderr
     (libs,) = [line for line in proc.stdout.splitlines() if line.startswith("libpython")]
     assert "libpython3.12" in libs and "libpython3.11" not in libs  # the host's, not the bundle
@@ -543,9 +529,9 @@ def test_a_312_host_runs_the_fmu_built_with_311(extracted):
 
 @pytest.mark.slow
 @pytest.mark.skipif("3.10" not in PYENV, reason="needs a CPython 3.10 with its shared library (pyenv install 3.10)")
-def test_a_310_host_is_refused_in_one_line(extracted):
+def test_a_310_host_is_refused_in_one_line(bundled):
     """A Python the FMU does not support is in the process: one log line, NULL, and no second interpreter."""
-    proc = _ctypes_host(PYENV["3.10"], extracted["DrivePlant"])
+    proc = _ctypes_host(PYENV["3.10"], bundled["DrivePlant"])
     assert "instantiate NULL" in proc.stdout, proc.stdout + proc.stderr
     (line,) = [line for line in proc.stdout.splitlines() if line.startswith("log ")]
     assert "the process already runs Python 3.10" in line and "needs 3.11-3.13" in line
@@ -555,10 +541,10 @@ def test_a_310_host_is_refused_in_one_line(extracted):
 
 @pytest.mark.slow
 @pytest.mark.skipif("3.12" not in PYENV, reason="needs a CPython 3.12 with its shared library (pyenv install 3.12)")
-def test_drive_fmu_python_still_comes_first(host, extracted):
+def test_drive_fmu_python_still_comes_first(host, bundled):
     """DRIVE_FMU_PYTHON names another interpreter: that one runs the self-contained FMU, not the bundle."""
     lib = next(iter(glob.glob(os.path.expanduser("~/.pyenv/versions/3.12*/lib/libpython3.12.so.1.0"))))
-    plant = extracted["DrivePlant"]
+    plant = bundled["DrivePlant"]
     run = c_host.run(host, [(plant, "c")], [*simulate_commands(plant, 5)[:-1], "libpythons", "free"],
                      env={"DRIVE_FMU_PYTHON": lib})
     assert run.answer("instantiate") == "ok" and run.answer("run") == "0", run.stdout[-3000:]
@@ -587,13 +573,13 @@ def _wine_env(bed: wine.WinePython) -> dict[str, str]:
 @needs_namespace
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["DrivePlant", "ClosedLoop"])
-def test_windows_with_no_python_anywhere_matches_linux(host, extracted, hidden, clean_wine, name):
+def test_windows_with_no_python_anywhere_matches_linux(host, bundled, hidden, clean_wine, name):
     """Wine, a clean prefix, no WINEPATH, every Python (Linux and Windows) hidden: the win64 bundle runs.
 
     Its results match the Linux ones to 1e-12 (Windows' C runtime has its own exp and tanh).
     """
     bed, exe = clean_wine
-    fmu = extracted[name]
+    fmu = bundled[name]
     if not (fmu.dir / "binaries" / "win64").exists():
         pytest.skip("the FMUs have no win64 binary (MinGW-w64 was missing at the build)")
     commands = [*simulate_commands(fmu)[:-1], "pythons", "libpythons", "free"]
@@ -612,9 +598,9 @@ def test_windows_with_no_python_anywhere_matches_linux(host, extracted, hidden, 
 @needs_wine
 @needs_namespace
 @pytest.mark.slow
-def test_windows_without_its_bundle_fails_there_with_one_line(extracted, hidden, clean_wine, tmp_path):
+def test_windows_without_its_bundle_fails_there_with_one_line(bundled, hidden, clean_wine, tmp_path):
     bed, exe = clean_wine
-    plant = extracted["DrivePlant"]
+    plant = bundled["DrivePlant"]
     if not (plant.dir / "binaries" / "win64").exists():
         pytest.skip("the FMUs have no win64 binary (MinGW-w64 was missing at the build)")
     bare = without_bundle(plant, tmp_path / "bare")
@@ -626,7 +612,7 @@ def test_windows_without_its_bundle_fails_there_with_one_line(extracted, hidden,
 
 @needs_wine
 @pytest.mark.slow
-def test_the_win64_bundle_holds_what_the_windows_run_imports(built, extracted, tmp_path):
+def test_the_win64_bundle_holds_what_the_windows_run_imports(built, bundled, tmp_path):
     """The recording run under Wine, on the test bed's full Windows CPython: every module it loads from a file
     is in the win64 bundle (or is an optional extension module whose fallback is there)."""
     bed = wine.setup()
@@ -637,7 +623,7 @@ def test_the_win64_bundle_holds_what_the_windows_run_imports(built, extracted, t
     optional = set()
     missing = set()
     for name in NAMES:
-        resources = wine.windows_path(extracted[name].dir / "resources")
+        resources = wine.windows_path(bundled[name].dir / "resources")
         python = ["wine", str(bed.python_dir / "python.exe")]
         first = self_contained.record_imports(resources, python=python, env=bed.env())
         assert first.get("pickle", "").lower().endswith("python311.zip\\pickle.pyc"), first.get("pickle")

@@ -36,17 +36,6 @@ def host_exe(tmp_path_factory):
     return c_host.build(tmp_path_factory.mktemp("win_host"), "win64")
 
 
-@pytest.fixture(scope="module")
-def extracted(fmus, tmp_path_factory):
-    root = tmp_path_factory.mktemp("win_extracted")
-    return {name: c_host.extract(fmus[name], root / name) for name in NAMES}
-
-
-@pytest.fixture(scope="module")
-def linux_host(tmp_path_factory):
-    return c_host.build(tmp_path_factory.mktemp("linux_host"))
-
-
 def _host(bed, exe, fmus, commands, **env):
     return c_host.run(exe, fmus, commands, env=bed.env(**env), wine=["wine"])
 
@@ -104,7 +93,7 @@ print(json.dumps({{"stopped": res.stopped, "data": {{k: v.tolist() for k, v in r
 
 
 @pytest.mark.parametrize("search", ["DRIVE_FMU_PYTHON", "PATH", "registry"])
-def test_a_c_host_with_no_python_runs_every_win64_fmu(bed, host_exe, linux_host, extracted, search):
+def test_a_c_host_with_no_python_runs_every_win64_fmu(bed, host_exe, host, extracted, search):
     """The C host has no Python in its process: each FMU starts the Windows CPython itself, found three ways."""
     env = {"DRIVE_FMU_PYTHON": bed.dll} if search == "DRIVE_FMU_PYTHON" else {}
     if search == "PATH":
@@ -120,7 +109,7 @@ def test_a_c_host_with_no_python_runs_every_win64_fmu(bed, host_exe, linux_host,
         for name in NAMES:
             fmu = extracted[name]
             assert run.answer("instantiate", name) == "ok" and run.answer("run", name) == "0", run.stdout[-3000:]
-            want = np.array(c_host.run(linux_host, [(fmu, "l")], script(fmu)).rows["l"])
+            want = np.array(c_host.run(host, [(fmu, "l")], script(fmu)).rows["l"])
             got = np.array(run.rows[name])
             assert np.max(np.abs(got - want)) <= 1e-12 * max(1.0, np.max(np.abs(want))), name
     finally:
