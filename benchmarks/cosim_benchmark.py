@@ -130,10 +130,10 @@ def child(kind: str, *args: str, env: dict[str, str] | None = None) -> list[floa
     return [float(x) for x in proc.stdout.strip().splitlines()[-1].split()]  # the last line: tools print too
 
 
-def timed_process(argv: list[str], env: dict[str, str]) -> float:
-    """Wall time of a whole host process [s] (for hosts that cannot time themselves)."""
+def timed_process(argv: list[str], env: dict[str, str] | None, cwd: Path | None = None) -> float:
+    """Wall time of a whole host process [s] (for hosts that cannot time themselves), run in ``cwd``."""
     t0 = time.perf_counter()
-    proc = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=3600)
+    proc = subprocess.run(argv, capture_output=True, text=True, env=env, cwd=cwd, timeout=3600)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"{argv[0]} failed ({proc.returncode}): {proc.stderr[-1500:]}")
@@ -172,6 +172,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--stop-time", type=float, default=20.0, help="simulated time per run [s]")
     parser.add_argument("--runs", type=int, default=5, help="runs per figure (median)")
+    parser.add_argument("--markdown", type=Path, metavar="FILE",
+                        help="also write the table to FILE (docs/benchmarks.md), with the command and the date")
     args = parser.parse_args()
     stop = args.stop_time
     scenario = SCENARIOS["paper"].shortened(stop)
@@ -183,8 +185,15 @@ def main() -> None:
         print(f"run {run + 1}/{args.runs} done", file=sys.stderr)
     med = {k: statistics.median(v) for k, v in times.items()}
     per_fmu, rig_fmu, rig_wall = master_timings(scenario, stop, args.runs)
-    print_table(med, per_fmu, rig_fmu, rig_wall, stop, args.runs)
+    lines = table(med, per_fmu, rig_fmu, rig_wall, stop, args.runs)
+    print("\n".join(lines))
     print(json.dumps({"median_s": med, "rig_wall_s": rig_wall, "stop_time": stop, "runs": args.runs}))
+    if args.markdown:
+        command = "python benchmarks/cosim_benchmark.py " + " ".join(sys.argv[1:])
+        args.markdown.write_text(
+            "# Co-simulation benchmark\n\nWritten by `benchmarks/cosim_benchmark.py` (do not edit): "
+            f"`{command}`, {time.strftime('%Y-%m-%d')}, Python {sys.version.split()[0]}. The machine is "
+            "shared: compare the ratios of one run, not absolute times across runs.\n" + "\n".join(lines) + "\n")
 
 
 def process_cases(scenario: Scenario, stop: float, tmp: Path) -> dict[str, Callable[[], float]]:
@@ -210,7 +219,7 @@ def process_cases(scenario: Scenario, stop: float, tmp: Path) -> dict[str, Calla
              "--output-file", str(tmp / "fmusim.csv"), loop], None)
     if oms:
         cases["omsimulator"] = lambda: timed_process(
-            [oms, str(ssp), f"--stopTime={stop!r}", f"--resultFile={tmp / 'oms.csv'}"], None)
+            [oms, str(ssp), f"--stopTime={stop!r}", f"--resultFile={tmp / 'oms.csv'}"], None, cwd=tmp)  # its temp dir
     return cases
 
 
@@ -233,38 +242,42 @@ def master_timings(scenario: Scenario, stop: float, runs: int) -> tuple[dict[str
     return per_fmu, rig_fmu, statistics.median(rig_walls)
 
 
-def print_table(med: dict[str, float], per_fmu: dict[str, float], rig_fmu: dict[str, float], rig_wall: float,
-                stop: float, runs: int) -> None:
+def table(med: dict[str, float], per_fmu: dict[str, float], rig_fmu: dict[str, float], rig_wall: float,
+          stop: float, runs: int) -> list[str]:
     """The Markdown table of the figures against their targets, and the µs per doStep of each FMU."""
     steps = round(stop / H)
     floor = med["floor"]
     us = {k: v / steps * 1e6 for k, v in med.items()}
-    print(f"\n{stop:g} s of `paper` at h = 1 ms ({steps} steps), median of {runs} interleaved runs, one "
-          f"process each ({os.cpu_count()} cores, shared):\n")
-    print("| case | µs per step | ratio | target |")
-    print("|---|---|---|---|")
-    print(f"| floor: 5 trivial pythonfmu FMUs, one setReal/getReal/doStep each | {us['floor']:.1f} | 1.00 | |")
-    rows = [("master", "`paper` through the master, every step recorded", floor),
-            ("closedloop_fmpy", "`ClosedLoop.fmu` in `fmpy.simulate_fmu`", floor),
-            ("closedloop_fmusim", "`ClosedLoop.fmu` in fmusim (whole process)", floor)]
-    for key, text, base in rows:
+    out = [f"\n{stop:g} s of `paper` at h = 1 ms ({steps} steps), median of {runs} interleaved runs, one "
+           f"process each ({os.cpu_count()} cores, shared):\n",
+           "| case | µs per step | ratio | target |",
+           "|---|---|---|---|",
+           f"| floor: 5 trivial pythonfmu FMUs, one setReal/getReal/doStep each | {us['floor']:.1f} | 1.00 | |"]
+    rows = [("master", "`paper` through the master, every step recorded"),
+            ("closedloop_fmpy", "`ClosedLoop.fmu` in `fmpy.simulate_fmu`"),
+            ("closedloop_fmusim", "`ClosedLoop.fmu` in fmusim (whole process)")]
+    for key, text in rows:
         if key in med:
-            print(f"| {text} | {us[key]:.1f} | {med[key] / base:.2f} | {verdict(key, med[key] / base)} |")
-    print(f"| `paper`'s SSP in libcosim (the calling thread steps the FMUs) | {us['libcosim']:.1f} | "
-          f"{med['libcosim'] / med['master']:.2f} × master | {verdict('libcosim', med['libcosim'] / med['master'])} |")
+            out.append(f"| {text} | {us[key]:.1f} | {med[key] / floor:.2f} | {verdict(key, med[key] / floor)} |")
+    libcosim = med["libcosim"] / med["master"]
+    out.append(f"| `paper`'s SSP in libcosim (the calling thread steps the FMUs) | {us['libcosim']:.1f} | "
+               f"{libcosim:.2f} × master | {verdict('libcosim', libcosim)} |")
     if "omsimulator" in med:
-        print(f"| `paper`'s SSP in OMSimulator (whole process) | {us['omsimulator']:.1f} | "
-              f"{med['omsimulator'] / med['master']:.2f} × master | (INTEROP.md) |")
+        out.append(f"| `paper`'s SSP in OMSimulator (whole process) | {us['omsimulator']:.1f} | "
+                   f"{med['omsimulator'] / med['master']:.2f} × master | (INTEROP.md) |")
     rig_ratio, rig_rtf = rig_wall / floor, stop / rig_wall
-    print(f"| rig `paper-4096` (7 FMUs) through the master, in-process | {rig_wall / steps * 1e6:.1f} | "
-          f"{rig_ratio:.2f} | {verdict('rig_ratio', rig_ratio)} |")
-    print(f"| rig `paper-4096`, real-time factor | | {rig_rtf:.1f} | {verdict('rig_rtf', rig_rtf)} |")
+    out.append(f"| rig `paper-4096` (7 FMUs) through the master, in-process | {rig_wall / steps * 1e6:.1f} | "
+               f"{rig_ratio:.2f} | {verdict('rig_ratio', rig_ratio)} |")
+    out.append(f"| rig `paper-4096`, real-time factor | | {rig_rtf:.1f} | {verdict('rig_rtf', rig_rtf)} |")
     abc = per_fmu["abc"] / steps * 1e6
     observer = rig_fmu["observer"] / steps * 1e6
-    print(f"| BacksteppingController doStep, through the master | {abc:.1f} | | {verdict('abc', abc)} |")
-    print(f"| DriveObserver doStep, through the master (rig) | {observer:.1f} | | {verdict('observer', observer)} |")
-    print("\nµs per doStep through the master: " + ", ".join(f"{k} {v / steps * 1e6:.1f}" for k, v in per_fmu.items())
-          + "; rig: " + ", ".join(f"{k} {v / steps * 1e6:.1f}" for k, v in rig_fmu.items()))
+    out.append(f"| BacksteppingController doStep, through the master | {abc:.1f} | | {verdict('abc', abc)} |")
+    out.append(f"| DriveObserver doStep, through the master (rig) | {observer:.1f} | | "
+               f"{verdict('observer', observer)} |")
+    out.append("\nµs per doStep through the master: "
+               + ", ".join(f"{k} {v / steps * 1e6:.1f}" for k, v in per_fmu.items())
+               + "; rig: " + ", ".join(f"{k} {v / steps * 1e6:.1f}" for k, v in rig_fmu.items()))
+    return out
 
 
 if __name__ == "__main__":

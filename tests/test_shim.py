@@ -147,17 +147,9 @@ def test_many_instances_with_errors_in_one_process_exit_cleanly(fmus):
     assert "fatal" not in summary and "getReal(not Real):error" in summary, summary
 
 
-@pytest.fixture(scope="module")
-def c_host(tmp_path_factory):
-    exe = c_host_module.build(tmp_path_factory.mktemp("host"))
-    if exe is None:
-        pytest.skip("no C compiler (gcc)")
-    return exe
-
-
-def test_c_host_thread_keeps_one_python_thread_state(fmus, c_host, tmp_path):
+def test_c_host_thread_keeps_one_python_thread_state(fmus, host, tmp_path):
     switch = c_host_module.extract(fmus["ControlSwitch"], tmp_path / "switch")
-    run = c_host_module.run(c_host, [(switch, "sw")], ["init", "exit", f"threads:{switch.vr['u']}:200:3", "free"])
+    run = c_host_module.run(host, [(switch, "sw")], ["init", "exit", f"threads:{switch.vr['u']}:200:3", "free"])
     assert run.returncode == 0, run.stdout[-2000:]
     figures = dict(re.findall(r"(\w+)=([\d.-]+)", run.answer("threads")))
     assert figures["kept_thread_state"] == "1", run.stdout  # pythonfmu's Release did not delete it
