@@ -11,10 +11,12 @@ import scipy.linalg
 
 from fmu_common import linalg
 from fmu_common.drive import encoder_quantum
+from observer_fmu import kernels
 from observer_fmu import law as ob
 from plant_fmu.integrator import DriveIntegrator
 from plant_fmu.law import DriveParameters
 from sensors_fmu import law as sl
+from tests import observer_oracle
 
 H = 1e-3
 
@@ -152,6 +154,32 @@ def test_boost_follows_the_innovation():
     post_m, prior_m = _square(post), _square(prior)
     assert np.all(np.linalg.eigvalsh(post_m) > 0) and np.all(np.diag(post_m) <= np.diag(prior_m) + 1e-30)
     assert ob.Observer(p).correct(x, prior, (1.0 + 1.5 * quantum, 0.5))[3]
+
+
+def test_kernels_are_the_loops_bit_for_bit():
+    """observer_fmu.kernels does what the loops of tests/observer_oracle.py do, operation for operation."""
+    rng = np.random.default_rng(7)
+    p = ob.ObserverParameters()
+    r = ob.measurement_variance(p)
+    phi_design, q_design, _ = ob.transition(p, H)
+    for case in range(400):
+        m = rng.normal(size=(6, 6)) * 10.0 ** rng.integers(-12, 2)
+        cov = tuple((m @ m.T).ravel().tolist())
+        if case % 2:  # the design's transition, or any with unit rows for d1 and d2
+            phi, q = phi_design, q_design
+        else:
+            phi = tuple(rng.normal(size=24).tolist()) + (0.0,) * 4 + (1.0, 0.0) + (0.0,) * 5 + (1.0,)
+            q = cov[::-1]
+        assert kernels.predict_covariance(cov, phi, q) == observer_oracle.predict_covariance(cov, phi, q)
+        x, y = tuple(rng.normal(size=6).tolist()), tuple(rng.normal(size=2).tolist())
+        assert kernels.correct_encoders(x, cov, y, r) == observer_oracle.correct_encoders(x, cov, y, r)
+
+
+def test_kernels_are_what_the_generator_writes():
+    from observer_fmu.derivation import generate_kernels
+
+    assert generate_kernels.generate() == generate_kernels.TARGET.read_text(), (
+        "regenerate: python -m observer_fmu.derivation.generate_kernels")
 
 
 def test_refusals():

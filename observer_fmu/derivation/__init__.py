@@ -1,0 +1,1 @@
+"""Design-time code generation (not bundled into FMUs)."""
