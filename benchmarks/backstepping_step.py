@@ -16,7 +16,8 @@ Prints figures, asserts nothing; needs no FMU (``--master`` does: build them fir
 3. **Bytecodes per doStep** of both (``sys.settrace`` with opcode events, every 50th step):
    a count the machine's load does not change.
 4. **µs per call of the corrected law** at the replayed points: the revision's
-   ``corrected_law`` (hand-written at HEAD) against this tree's ``generated_law.law`` with the
+   ``corrected_law`` (hand-written in revisions before the generated law; since then a wrapper
+   that computes the constants at each call) against this tree's ``generated_law.law`` with the
    constants of the parameter set, as the block calls it (interleaved), and bytecodes per call.
 5. ``--master``: ``paper`` through the project's master (``time_steps=True``), µs per doStep of
    each FMU of ``fmus/``.

@@ -682,8 +682,7 @@ class DriveSlave(Fmi2Slave):
             else:
                 self._status_word = word
                 # the entry points the shim then calls itself (native boundary; order: DIRECT_CALLS)
-                words.__dict__[f"direct {values[0]}"] = tuple(
-                    self.log_queue if name == "log_queue" else getattr(self, name) for name in DIRECT_CALLS)
+                words.__dict__[f"direct {values[0]}"] = tuple(getattr(self, name) for name in DIRECT_CALLS)
             return
         self._set(vrs, values, "String")
 

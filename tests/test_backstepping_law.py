@@ -355,15 +355,24 @@ def test_the_folded_variants_are_the_general_law():
             assert max(abs(a - b) / s for a, b, s in zip(got, want, scale, strict=True)) < 1e-10
 
 
+def _project_rate(theta_hat: float, dtheta: float, lower: float, upper: float) -> float:
+    # the projection onto [lower, upper]: an outward rate at or beyond a bound is zeroed
+    if theta_hat <= lower and dtheta < 0.0:
+        return 0.0
+    if theta_hat >= upper and dtheta > 0.0:
+        return 0.0
+    return dtheta
+
+
 def test_the_law_projects_the_rates_outward_only():
-    """r = Proj(Γτ3): zero where the estimate is on a bound and Γτ3 points out, Γτ3 otherwise (project_rate)."""
+    """r = Proj(Γτ3): zero where the estimate is on a bound and Γτ3 points out, Γτ3 otherwise."""
     gains = bs.BacksteppingGains(gamma=1e-3, beta=100.0)
     block = BacksteppingLaw(COEFFS, gains, u_max=math.inf)
     seen = set()
     for x, th, ref in _at_bounds(gains, 600, 1):
         out = block.evaluate(x, th, ref)
-        assert out[6] == bs.project_rate(th[0], out[4], 0.0, gains.theta1_max)
-        assert out[7] == bs.project_rate(th[1], out[5], 0.0, math.inf)
+        assert out[6] == _project_rate(th[0], out[4], 0.0, gains.theta1_max)
+        assert out[7] == _project_rate(th[1], out[5], 0.0, math.inf)
         seen |= {(i, th[i], out[4 + i] > 0.0) for i in (0, 1) if out[6 + i] == 0.0}
         applied = block.advance((10.0, *x[1:]), th, ref, 1e-3, out)  # what the block applies: θ̂ + h r, on the box
         assert applied == (min(max(th[0] + 1e-3 * out[6], 0.0), gains.theta1_max), max(th[1] + 1e-3 * out[7], 0.0))

@@ -6,7 +6,7 @@ Regenerate with ``python -m controller_fmu.backstepping.derivation.generate_law`
 ``law(x1, x2, x3, theta1_hat, theta2_hat, yd, dyd, d2yd, d3yd, k)`` with ``k = constants(...)``
 returns (u, z1, z2, z3, dtheta1, dtheta2, r1, r2): the unsaturated command [V], the errors, the
 adaptation rates Γτ3 before projection and r = their projection onto θ̂1 in [0, theta1_max],
-θ̂2 >= 0 (controller_fmu.backstepping.law.project_rate), which u cancels. The same law with
+θ̂2 >= 0 (an outward rate at a bound zeroed), which u cancels. The same law with
 values folded in: ``law_kappa1`` for kappa = 1, ``law_constant`` for a constant reference
 (dyd = d2yd = d3yd = 0; it takes yd alone), ``law_kappa1_constant`` for both, each with its own
 ``constants_<variant>``. Temporaries: e<i> shared subexpressions, f<i> steps of alpha2, g<i>

@@ -285,8 +285,10 @@ def corrected_law(x1: float, x2: float, x3: float, theta1_hat: float, theta2_hat
     The last term is <= 0 for κ in [0, 1] and θ2 >= 0 (tanh increases and x1 − v = κ z1),
     so V' <= −Σ ci zi²; κ = 0 gives V' = −Σ ci zi² exactly.
 
-    The term ∂α2/∂θ̂ θ̂' of u uses the *applied* rate Proj(Γτ3) (:func:`project_rate` onto
-    θ̂1 in [0, theta1_max], θ̂2 >= 0) instead of Γτ3: this keeps the z3-channel cancellation exact
+    The projection Proj zeroes a rate that points outward while the estimate is at or beyond a
+    bound of θ̂1 in [0, theta1_max], θ̂2 >= 0, and passes it otherwise; with θ in that box it
+    never increases ξᵀΓ⁻¹ξ, so it keeps the estimates bounded. The term ∂α2/∂θ̂ θ̂' of u uses the
+    *applied* rate Proj(Γτ3) instead of Γτ3: this keeps the z3-channel cancellation exact
     while a bound is active (τ3 does not depend on u, so the projected rate is known before u);
     the only uncancelled term left is −z2 ∂α1/∂θ̂ (Proj(Γτ3) − Γτ3). Identical to Γτ3 while no
     bound is active. Without it, θ̂1 stuck at 0 with an outward update can stall the loop with z ≠ 0.
@@ -502,35 +504,3 @@ def lyapunov(
         + xi1 * xi1 / (2.0 * gains.gamma)
         + xi2 * xi2 / (2.0 * gains.beta)
     )
-
-
-def project_rate(theta_hat: float, dtheta: float, lower: float, upper: float) -> float:
-    """Projection operator for a scalar estimate constrained to [lower, upper].
-
-    The update is zeroed when the estimate is at (or beyond) a bound and the
-    update points outward; otherwise it is passed unchanged. If the true
-    parameter lies in [lower, upper] this never increases ξᵀΓ⁻¹ξ, so it keeps
-    the estimate bounded. While it is active, :func:`corrected_law` cancels the projected
-    rate in u, so the z3 channel stays exact; the one term left uncancelled is
-    -z2 ∂α1/∂θ̂ (Proj(Γτ3) - Γτ3). The generated law applies it to Γτ3 (its r1, r2), with
-    the bounds [0, theta1_max] for θ̂1 and [0, ∞) for θ̂2.
-
-    Parameters
-    ----------
-    theta_hat : float
-        Current estimate.
-    dtheta : float
-        Unprojected update rate.
-    lower, upper : float
-        Bounds (``math.inf`` allowed).
-
-    Returns
-    -------
-    float
-        Projected update rate.
-    """
-    if theta_hat <= lower and dtheta < 0.0:
-        return 0.0
-    if theta_hat >= upper and dtheta > 0.0:
-        return 0.0
-    return dtheta

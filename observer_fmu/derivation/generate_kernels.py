@@ -21,9 +21,10 @@ half the time. The structure used:
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
+
+from fmu_common.derivation import codegen
 
 #: The generated module.
 TARGET = Path(__file__).resolve().parents[1] / "kernels.py"
@@ -137,17 +138,7 @@ def generate() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--check", action="store_true", help="compare with the committed file; exit 1 if it differs")
-    args = parser.parse_args(argv)
-    text = generate()
-    if args.check:
-        same = TARGET.exists() and TARGET.read_text() == text
-        print(f"{TARGET}: {'up to date' if same else 'differs: regenerate'}")
-        return 0 if same else 1
-    TARGET.write_text(text)
-    print(f"wrote {TARGET}")
-    return 0
+    return codegen.main(TARGET, generate, __doc__.splitlines()[0], argv)
 
 
 if __name__ == "__main__":

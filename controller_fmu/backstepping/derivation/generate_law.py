@@ -39,7 +39,6 @@ not depend on the hash seed.
 
 from __future__ import annotations
 
-import argparse
 import ast
 import random
 import re
@@ -49,6 +48,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import sympy as sp
+
+from fmu_common.derivation import codegen
 
 from . import derive_backstepping as d
 
@@ -72,7 +73,7 @@ TANH_B_V = sp.tanh(d.b * d.V_ARG)
 TANH_ARGS = {d.Ta: d.a * d.x2, d.Tb: d.b * d.x1, d.Tp: d.b * d.V_ARG}
 #: v -> v' for the variables whose ∂α2/∂v enters u only as Σ ∂α2/∂v·v' (the directional derivative).
 ALONG = {d.x2: d.x3, d.yd: d.dyd, d.dyd: d.d2yd, d.d2yd: d.d3yd, d.th1h: r1, d.th2h: r2}
-#: The projection, with the bounds of ``law.project_rate``: [0, theta1_max] and [0, inf) (no upper test).
+#: The projection: an outward rate at a bound is zeroed; θ̂1 in [0, theta1_max], θ̂2 in [0, inf) (no upper test).
 PROJECTION = {
     r1: "r1 = 0.0 if (theta1_hat <= 0.0 and dtheta1 < 0.0) or (theta1_hat >= theta1_max and dtheta1 > 0.0) "
         "else dtheta1",
@@ -783,7 +784,7 @@ Regenerate with ``python -m controller_fmu.backstepping.derivation.generate_law`
 ``law(x1, x2, x3, theta1_hat, theta2_hat, yd, dyd, d2yd, d3yd, k)`` with ``k = constants(...)``
 returns (u, z1, z2, z3, dtheta1, dtheta2, r1, r2): the unsaturated command [V], the errors, the
 adaptation rates Γτ3 before projection and r = their projection onto θ̂1 in [0, theta1_max],
-θ̂2 >= 0 (controller_fmu.backstepping.law.project_rate), which u cancels. The same law with
+θ̂2 >= 0 (an outward rate at a bound zeroed), which u cancels. The same law with
 values folded in: ``law_kappa1`` for kappa = 1, ``law_constant`` for a constant reference
 (dyd = d2yd = d3yd = 0; it takes yd alone), ``law_kappa1_constant`` for both, each with its own
 ``constants_<variant>``. Temporaries: e<i> shared subexpressions, f<i> steps of alpha2, g<i>
@@ -835,17 +836,7 @@ def generate() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--check", action="store_true", help="compare with the file instead of writing it")
-    args = parser.parse_args(argv)
-    text = generate()
-    if args.check:
-        same = TARGET.exists() and TARGET.read_text() == text
-        print(f"{TARGET}: {'up to date' if same else 'differs from the derivation: regenerate it'}")
-        return 0 if same else 1
-    TARGET.write_text(text)
-    print(f"wrote {TARGET}")
-    return 0
+    return codegen.main(TARGET, generate, __doc__.splitlines()[0], argv)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,1 @@
+"""Design-time code shared by the FMU folders' derivations (not bundled into FMUs)."""
