@@ -62,9 +62,14 @@ class Hiding:
                  f"mount --bind {shlex.quote(str(keep))} /mnt", "mount -t tmpfs tmpfs /tmp",
                  f"mkdir -p {shlex.quote(str(keep))}", f"mount --bind /mnt {shlex.quote(str(keep))}", "umount /mnt",
                  "mount -t tmpfs tmpfs /var/tmp"]
-        lines += [f"mount -t tmpfs -o size=64k tmpfs {shlex.quote(str(d))}" for d in self.folders]
+        # what lies under /tmp or /var/tmp (a checkout's venv there) is gone with them already
+        fresh = (Path("/tmp"), Path("/var/tmp"))
+        lines += [f"mount -t tmpfs -o size=64k tmpfs {shlex.quote(str(d))}" for d in self.folders
+                  if not any(d.is_relative_to(t) for t in fresh)]
         by_parent: dict[Path, list[str]] = {}
         for f in self.files:
+            if any(f.is_relative_to(t) for t in fresh):
+                continue
             by_parent.setdefault(f.parent, []).append(f.name)
         for i, (parent, names) in enumerate(sorted(by_parent.items())):
             upper, work = f"/tmp/.hide{i}/u", f"/tmp/.hide{i}/w"
