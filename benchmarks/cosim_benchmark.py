@@ -11,7 +11,8 @@ In one process, interleaved run by run, median of ``--runs``, each in a child pr
   one ``setReal``, one ``getReal`` and one ``doStep`` per FMU per step. Every ratio is to it;
 * **master**: ``paper`` through the project's master, every step recorded (the run's
   instantiation included: about 0.1 s, 5 µs per step of a 20 s run);
-* **ClosedLoop.fmu** through ``fmpy.simulate_fmu``, and in fmusim (a C host: the whole
+* **ClosedLoop.fmu** through ``fmpy.simulate_fmu`` (per step, as the floor: the start-up,
+  extraction, parsing and instantiation, printed apart), and in fmusim (a C host: the whole
   process, start-up included);
 * **libcosim** on ``paper``'s SSP (the SSP's own algorithm: the calling thread steps the FMUs),
   against the master;
@@ -106,9 +107,15 @@ print(wall, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 import sys, time
 from fmpy import simulate_fmu
 path, stop = sys.argv[1], float(sys.argv[2])
-t0 = time.perf_counter()
-simulate_fmu(path, stop_time=stop, output_interval=1e-3, start_values={"switch.t_switch": stop / 2})
-print(time.perf_counter() - t0)
+def run(t):
+    t0 = time.perf_counter()
+    simulate_fmu(path, stop_time=t, output_interval=1e-3, start_values={"switch.t_switch": t / 2})
+    return time.perf_counter() - t0
+run(0.01)  # the imports
+short, long = run(stop / 20), run(stop)
+n = round(stop / 1e-3)
+per_step = (long - short) / (n - round(stop / 20 / 1e-3))  # the start-up (extract, parse, instantiate) cancels
+print(per_step * n, long - per_step * n)
 ''',
     "libcosim": '''
 import sys, time
@@ -196,6 +203,16 @@ def main() -> None:
             "shared: compare the ratios of one run, not absolute times across runs.\n" + "\n".join(lines) + "\n")
 
 
+#: ClosedLoop.fmu's start-up in fmpy.simulate_fmu (extraction, parsing, instantiation) per run [s].
+STARTUP: list[float] = []
+
+
+def _kept(figures: list[float], into: list[float]) -> float:
+    """The first figure; the second kept in ``into``."""
+    into.append(figures[1])
+    return figures[0]
+
+
 def process_cases(scenario: Scenario, stop: float, tmp: Path) -> dict[str, Callable[[], float]]:
     """The cases timed in a process of their own, name -> a run's wall time [s]; the C hosts' where installed."""
     trivial = build_trivial(tmp)
@@ -208,7 +225,7 @@ def process_cases(scenario: Scenario, stop: float, tmp: Path) -> dict[str, Calla
     cases = {
         "floor": lambda: child("floor", str(trivial), str(stop))[0],
         "master": lambda: child("master", str(stop))[0],
-        "closedloop_fmpy": lambda: child("closedloop", loop, str(stop))[0],
+        "closedloop_fmpy": lambda: _kept(child("closedloop", loop, str(stop)), STARTUP),
         "libcosim": lambda: child("libcosim", str(ssp), str(stop), record, "annotated")[0],
     }
     fmusim_path, oms = fmusim(), omsimulator()
@@ -254,11 +271,15 @@ def table(med: dict[str, float], per_fmu: dict[str, float], rig_fmu: dict[str, f
            "|---|---|---|---|",
            f"| floor: 5 trivial pythonfmu FMUs, one setReal/getReal/doStep each | {us['floor']:.1f} | 1.00 | |"]
     rows = [("master", "`paper` through the master, every step recorded"),
-            ("closedloop_fmpy", "`ClosedLoop.fmu` in `fmpy.simulate_fmu`"),
+            ("closedloop_fmpy", "`ClosedLoop.fmu` in `fmpy.simulate_fmu`, every output recorded (start-up "
+             "excluded, as in the floor: a run of a twentieth of the time taken from the whole run's)"),
             ("closedloop_fmusim", "`ClosedLoop.fmu` in fmusim (whole process)")]
     for key, text in rows:
         if key in med:
             out.append(f"| {text} | {us[key]:.1f} | {med[key] / floor:.2f} | {verdict(key, med[key] / floor)} |")
+    if STARTUP:
+        out.append(f"| `ClosedLoop.fmu`'s start-up in `fmpy.simulate_fmu` (extract, parse, instantiate) | "
+                   f"{statistics.median(STARTUP) * 1e3:.0f} ms per run | | |")
     libcosim = med["libcosim"] / med["master"]
     out.append(f"| `paper`'s SSP in libcosim (the calling thread steps the FMUs) | {us['libcosim']:.1f} | "
                f"{libcosim:.2f} × master | {verdict('libcosim', libcosim)} |")

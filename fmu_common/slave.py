@@ -443,19 +443,26 @@ class DriveSlave(Fmi2Slave):
                 self.error(f"doStep refused: currentCommunicationPoint = {current_time!r} s does not continue the "
                            f"last step, which ended at {self.time!r} s")
                 return False
-            try:
-                self.step(current_time, step_size)
-            except Exception as exc:  # noqa: BLE001
-                self.error(f"doStep failed at t = {current_time:.9g} s, h = {step_size:.9g} s: {exc}; "
-                           "state unchanged")
-                return False
-            self.time = current_time + step_size
-            self._now.clear()
-            return True
+            return self.advance(current_time, step_size)
         except BaseException as exc:  # noqa: BLE001
             return self._escaped("do_step", exc, False)
 
     do_step._never_raises = True  # type: ignore[attr-defined]
+
+    def advance(self, current_time: float, step_size: float) -> bool:
+        """The step of a doStep its caller checked (mode, step size, time): False, logged, if refused.
+
+        For do_step and for a composite, which checks the step once for all its members.
+        """
+        try:
+            self.step(current_time, step_size)
+        except Exception as exc:  # noqa: BLE001
+            self.error(f"doStep failed at t = {current_time:.9g} s, h = {step_size:.9g} s: {exc}; "
+                       "state unchanged")
+            return False
+        self.time = current_time + step_size
+        self._now.clear()
+        return True
 
     # ------------------------------------------------------------------ FMI calls: values
     def _tables(self) -> dict[str, dict[int, Callable[[], Any]]]:

@@ -29,6 +29,8 @@ fmi2Error, and the instance must be reset (or a saved state set) to go on.
 
 from __future__ import annotations
 
+import functools
+import operator
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -53,76 +55,88 @@ class InProcess:
     A read calls the members' getters, as their ``get_real`` would; a set stores finite values
     as their ``set_real`` would (an input is settable while initializing and stepping, and
     needs only to be finite), and drops their per-instant caches; a value it would refuse goes
-    through the member's own setter, which logs the refusal. A doStep is the member's ``do_step``.
+    through the member's own setter, which logs the refusal. A doStep is the member's
+    :meth:`~fmu_common.slave.DriveSlave.advance` (the composite checked the step for all).
     ``word`` is the status word the members share with the composite: a call's status is what it
-    recorded there (the members write fmi2Error into it with their log line).
+    recorded there (the members write fmi2Error into it with their log line). Each batch also
+    says how to do its call inline, for the engine's generated code.
     """
 
-    def __init__(self, members: Mapping[str, DriveSlave], host: Callable[[str], Any], word: Callable[[], Any]) -> None:
+    def __init__(self, members: Mapping[str, DriveSlave], host: Mapping[str, Any], word: Callable[[], Any]) -> None:
         self.members, self.host, self.word = members, host, word
 
     def batches(self, comp: str, names: Sequence[str], setter: bool) -> list[Batch]:
         if comp == HOST:
-            buffer: list[Any] = [None] * len(names)
-            host = self.host
-
-            def read() -> int:
-                buffer[:] = [host(n) for n in names]
-                return 0
-
-            return [Batch("Real", tuple(names), buffer, read, f"read {list(names)}")]
+            return [self._host_read(list(names))]
         slave = self.members[comp]
         by_name = {v.name: v for v in slave.vars.values()}
         groups: dict[str, list[str]] = {}
         for n in names:
             groups.setdefault(_KIND_OF[type(by_name[n])], []).append(n)
-        out = []
-        word = self.word
-        for kind, group in groups.items():
-            what = f"{'set' if setter else 'get'}{kind} {group}"
-            buffer = [0.0] * len(group)
-            if setter:
-                call = self._setter(slave, kind, group, [by_name[n].value_reference for n in group], buffer, word)
-            else:
-                getters = [by_name[n].getter for n in group]
+        if setter:
+            return [self._set(slave, kind, group, [by_name[n].value_reference for n in group])
+                    for kind, group in groups.items()]
+        return [self._get(kind, group, [by_name[n].getter for n in group]) for kind, group in groups.items()]
 
-                def call(getters=getters, buffer=buffer) -> int:
-                    buffer[:] = [g() for g in getters]
-                    return 0
-            out.append(Batch(kind, tuple(group), buffer, call, what))
-        return out
+    def _host_read(self, names: list[str]) -> Batch:
+        """The composite's own inputs, from its attributes."""
+        values, buffer = self.host, [0.0] * len(names)
+
+        def read() -> int:
+            buffer[:] = [values[n] for n in names]
+            return 0
+
+        def inline(p: str) -> tuple[list[str], dict[str, Any]]:
+            return [f"{p}buf[{j}] = {p}values[{n!r}]" for j, n in enumerate(names)], {f"{p}values": values}
+
+        return Batch("Real", tuple(names), buffer, read, f"read {names}", inline=inline)
 
     @staticmethod
-    def _setter(slave: DriveSlave, kind: str, names: list[str], vrs: list[int], buffer: list[Any],
-                word: Callable[[], Any]) -> Callable[[], int]:
-        state, now = slave.__dict__, slave._now
-        checked = getattr(slave, f"set_{kind.lower()}")
-        pairs = list(zip(names, range(len(names)), strict=True))
-        if kind != "Real":
-            def call() -> int:
-                for name, j in pairs:
-                    state[name] = buffer[j]
-                now.clear()
-                return 0
-            return call
+    def _get(kind: str, names: list[str], getters: list[Callable[[], Any]]) -> Batch:
+        buffer = [0.0] * len(names)
 
-        def call_real() -> int:
-            for name, j in pairs:
+        def read() -> int:
+            buffer[:] = [g() for g in getters]
+            return 0
+
+        def inline(p: str) -> tuple[list[str], dict[str, Any]]:
+            return ([f"{p}buf[{j}] = {p}g{j}()" for j in range(len(names))],
+                    {f"{p}g{j}": g for j, g in enumerate(getters)})
+
+        return Batch(kind, tuple(names), buffer, read, f"get{kind} {names}", inline=inline)
+
+    def _set(self, slave: DriveSlave, kind: str, names: list[str], vrs: list[int]) -> Batch:
+        state, now, word = slave.__dict__, slave._now, self.word
+        checked = getattr(slave, f"set_{kind.lower()}")
+        buffer = [0.0] * len(names)
+
+        def write() -> int:
+            for j, name in enumerate(names):
                 value = buffer[j]
-                if value - value != 0.0:  # not finite: the member refuses it, with its log line
+                if kind == "Real" and value - value != 0.0:  # not finite: the member refuses it, with its log line
                     checked(vrs, buffer)
                     return word()[0]
                 state[name] = value
             now.clear()
             return 0
 
-        return call_real
+        def inline(p: str) -> tuple[list[str], dict[str, Any]]:
+            stores = [f"{p}state[{n!r}] = {p}buf[{j}]" for j, n in enumerate(names)] + [f"{p}now.clear()"]
+            used = {f"{p}state": state, f"{p}now": now}
+            if kind != "Real":
+                return stores, used
+            # All finite when their sum is (an overflow of the sum takes write(), which sets them all).
+            total = " + ".join(f"{p}buf[{j}]" for j in range(len(names)))
+            return [f"x = {total}", "if x - x == 0.0:", *("    " + line for line in stores),
+                    "else:", f"    status = {p}call()"], used
+
+        return Batch(kind, tuple(names), buffer, write, f"set{kind} {names}", inline=inline)
 
     def stepper(self, comp: str) -> Callable[[float, float], int]:
         if comp == HOST:
             return lambda t, h: 0
-        do_step, word = self.members[comp].do_step, self.word
-        return lambda t, h: word()[0] if do_step(t, h) else max(word()[0], 3)
+        advance, word = self.members[comp].advance, self.word
+        return lambda t, h: word()[0] if advance(t, h) else max(word()[0], 3)
 
 
 def _dependencies(wiring: Wiring, output: Signal, initial: Mapping[str, Mapping[str, frozenset[str]]]) -> set[str]:
@@ -192,20 +206,25 @@ class CompositeSlave(DriveSlave):
         feed[HOST] = initial[HOST] = {name: frozenset() for name in self.inputs}
         self._fmi_wiring = Wiring((HOST, *self._fmi_members), feed,
                                   tuple((_split(s), _split(d)) for s, d in self.connections) + tuple(wiring_inputs))
-        # The outputs are read when a host asks (after the evaluation of the current time, which sets
-        # every connected input): a host that reads none costs none of their getters.
         self._fmi_schedule = schedule(self._fmi_wiring, "gauss-seidel")
+        engine = self._fmi_engine = Engine(self._fmi_wiring, self._fmi_schedule,
+                                           InProcess(self._fmi_members, self.__dict__, self._word))
+        # An output is read when a host asks, after the evaluation of the current time (which sets every
+        # connected input; a host that reads none costs none of their getters): a signal the evaluation
+        # read is its cell, the master's recorded value; any other, the member's getter then.
         for ref in self.outputs:
             comp, var = _split(ref)
             member = self._fmi_members[comp]
             source = next(v for v in member.vars.values() if v.name == var)
             info = member._meta[var]
+            cell = engine.cells.get((comp, var))
             self.add(ref, causality="output", kind=type(source), unit=info.unit,
                      description=f"{member.__class__.__name__} {source.description}",
                      depends_on=sorted(_dependencies(self._fmi_wiring, (comp, var), feed)),
                      initial_depends_on=sorted(_dependencies(self._fmi_wiring, (comp, var), initial)),
-                     getter=lambda g=source.getter: self._output(g))
-        self._fmi_engine: Engine | None = None
+                     getter=source.getter if cell is None else functools.partial(operator.getitem, *cell))
+        shown = set(self.outputs)
+        self._fmi_outputs = frozenset(vr for vr, v in self.vars.items() if v.name in shown)
         self._k = 0  # internal steps done
         self._evaluated = False  # the cells hold the values of the current time and inputs
 
@@ -226,26 +245,42 @@ class CompositeSlave(DriveSlave):
         self._fmi_forward[ref] = (member, var.value_reference)
 
     # ------------------------------------------------------------------ the composite's values
-    def _output(self, getter: Callable[[], Any]) -> Any:
-        if not self._evaluated:
-            self._evaluate()
-        return getter()
+    def get_real(self, vrs: list[int]) -> list[float]:
+        try:
+            if not self._evaluated and not self._fmi_outputs.isdisjoint(vrs):
+                self._evaluate()
+        except BaseException as exc:  # noqa: BLE001
+            return self._escaped("get_real", exc, [0.0] * len(vrs))
+        return super().get_real(vrs)
 
-    def _host_value(self, name: str) -> Any:
-        return self.__dict__[name]
+    get_real._never_raises = True  # type: ignore[attr-defined]
+
+    def get_integer(self, vrs: list[int]) -> list[int]:
+        try:
+            if not self._evaluated and not self._fmi_outputs.isdisjoint(vrs):
+                self._evaluate()
+        except BaseException as exc:  # noqa: BLE001
+            return self._escaped("get_integer", exc, [0] * len(vrs))
+        return super().get_integer(vrs)
+
+    get_integer._never_raises = True  # type: ignore[attr-defined]
+
+    def get_boolean(self, vrs: list[int]) -> list[bool]:
+        try:
+            if not self._evaluated and not self._fmi_outputs.isdisjoint(vrs):
+                self._evaluate()
+        except BaseException as exc:  # noqa: BLE001
+            return self._escaped("get_boolean", exc, [False] * len(vrs))
+        return super().get_boolean(vrs)
+
+    get_boolean._never_raises = True  # type: ignore[attr-defined]
 
     def _word(self) -> Any:
         return self._status_word
 
-    def _engine(self) -> Engine:
-        if self._fmi_engine is None:
-            backend = InProcess(self._fmi_members, self._host_value, self._word)
-            self._fmi_engine = Engine(self._fmi_wiring, self._fmi_schedule, backend)
-        return self._fmi_engine
-
     def _evaluate(self) -> None:
         try:
-            self._engine().evaluate()
+            self._fmi_engine.evaluate()
         except CallFailedError as exc:
             self.error(f"{exc.comp} refused {exc.what}")
         self._evaluated = True
@@ -338,7 +373,7 @@ class CompositeSlave(DriveSlave):
 
     def initialize(self) -> None:
         # The members' connected inputs, then each member's own check and initialization.
-        self._engine().propagate_initial_values()
+        self._fmi_engine.propagate_initial_values()
         for name, member in self._fmi_members.items():
             member.exit_initialization_mode()
             if member.fmi_mode != STEPPING:
@@ -362,7 +397,7 @@ class CompositeSlave(DriveSlave):
                              f"h = {grid!r} s (a host steps by whole multiples of it)")
         if target == self._k:  # a step that ends where this one is: nothing to do
             return
-        engine = self._engine()
+        engine = self._fmi_engine
         if not self._evaluated:
             self._evaluate()
         try:
@@ -386,7 +421,7 @@ class CompositeSlave(DriveSlave):
                     "start_time": self.__dict__.get("_start_time", 0.0), "h": self.h,
                     "inputs": {name: self.__dict__[name] for name in self.inputs},
                     "members": {name: m._get_fmu_state() for name, m in self._fmi_members.items()},
-                    "engine": self._engine().state()}
+                    "engine": self._fmi_engine.state()}
         except Exception as exc:  # noqa: BLE001
             self.error(f"getFMUstate failed: {type(exc).__name__}: {exc}")
             return {}
@@ -397,7 +432,7 @@ class CompositeSlave(DriveSlave):
             return
         for name, member in self._fmi_members.items():
             member._set_fmu_state(state["members"][name])
-        self._engine().set_state(state["engine"])
+        self._fmi_engine.set_state(state["engine"])
         self.fmi_mode, self.time, self._k, self._evaluated = state["fmi_mode"], state["time"], state["k"], \
             state["evaluated"]
         self._start_time, self.h = state["start_time"], state["h"]

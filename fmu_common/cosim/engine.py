@@ -7,11 +7,13 @@ for both: the values between the calls (a *cell* per read signal, a ring per del
 connection, the last values sent of a Boolean or Integer input, which is set only when it
 changes), the order of the calls, their statuses, and the time loop.
 
-Each op becomes a Python closure over its batches (one per variable type): the copies from the
-sources' cells, the call, the status check. ``trace`` (a callable) sees every call as it is
-made, as FMPy's ``fmi_call_logger`` does. The master's C loop (:mod:`scenarios.native_loop`)
-runs the same batches of the FMI backend without the interpreter between them, and is tested
-against this engine bit for bit.
+The ops of a phase (initialize, evaluate, transfer) become one generated Python function,
+straight-line code over their batches (one per variable type): the copies from the sources'
+cells, the call, the status check, with no frame per op between them; a batch that says how to
+do its call inline (the in-process backend's) is written out there too. ``trace`` (a callable)
+sees every call as it is made, as FMPy's ``fmi_call_logger`` does. The master's C loop
+(:mod:`scenarios.native_loop`) runs the same batches of the FMI backend without the interpreter
+between them, and is tested against this engine bit for bit.
 """
 
 from __future__ import annotations
@@ -41,7 +43,11 @@ class Batch:
 
     ``buffer`` holds the values (a ctypes array for the FMI backend, a list in-process);
     ``call()`` reads them into it (get) or sends them from it (set) and returns the status;
-    ``native`` is what the C loop needs of it (the FMI backend's function and arrays).
+    ``native`` is what the C loop needs of it (the FMI backend's function and arrays);
+    ``inline``, given a prefix for its names, the statements that do what ``call()`` does, for the
+    engine's generated code, and the objects they name: they read or fill ``<prefix>buf`` (the
+    buffer) and set ``status`` when it is not 0 (they may call ``<prefix>call``, the call itself,
+    on a rare path).
     """
 
     kind: str  # "Real", "Integer" or "Boolean" (Enumeration: Integer)
@@ -50,6 +56,7 @@ class Batch:
     call: Callable[[], int]
     what: str  # "fmi2GetReal ['omega2']", for the message of a failure
     native: Any = None
+    inline: Callable[[str], tuple[list[str], dict[str, Any]]] | None = None
 
 
 class Backend(Protocol):
@@ -141,53 +148,41 @@ class Engine:
         return parts
 
     def _program(self, parts: list[Part]) -> Callable[[], None]:
-        """The parts as one callable: copies, call, status check, each part in turn."""
-        steps = [self._part_step(p) for p in parts]
+        """The parts as one generated function: copies, call, status check, each part in turn."""
+        names: dict[str, Any] = {"CallFailedError": CallFailedError, "WARNING": WARNING, "trace": self.trace}
+        lines = ["def run():", "    pass"]
+        for j, part in enumerate(parts):
+            lines += ["    " + line for line in self._part_source(part, f"p{j}_", names)]
+        exec(compile("\n".join(lines), "<engine program>", "exec"), names)  # noqa: S102 - our own source
+        return names["run"]
 
-        def run() -> None:
-            for step in steps:
-                step()
-
-        return run
-
-    def _part_step(self, part: Part) -> Callable[[], None]:
-        batch, copies, sent, comp, trace = part.batch, part.copies, part.sent, part.comp, self.trace
-        buffer, call, what = batch.buffer, batch.call, batch.what
-
-        def checked() -> None:
-            status = call()
-            if trace is not None:
-                trace(comp, what, list(buffer), status)
-            if status > WARNING:
-                raise CallFailedError(comp, what)
-
-        if not copies:
-            return checked
-        if sent is not None:  # only when a value changed
-            sources = [c.source for c in copies]
-            slots = [c.index for c in copies]
-
-            def changed_only() -> None:
-                new = tuple([b[i] for b, i in sources])
-                if new != sent[0]:
-                    for slot, value in zip(slots, new, strict=True):
-                        buffer[slot] = value
-                    checked()
-                    sent[0] = new
-
-            return changed_only
-        plain = [(c.index, c.source[0], c.source[1]) for c in copies if c.ring is None]
-        delayed = [(c.index, c.source[0], c.source[1], c.ring) for c in copies if c.ring is not None]
-
-        def copy_and_call() -> None:
-            for slot, src, i in plain:
-                buffer[slot] = src[i]
-            for slot, src, i, ring in delayed:
-                ring.append(src[i])
-                buffer[slot] = ring[0]
-            checked()
-
-        return copy_and_call
+    def _part_source(self, part: Part, p: str, names: dict[str, Any]) -> list[str]:
+        """One part's statements (its objects named with the prefix ``p`` in ``names``)."""
+        batch, copies = part.batch, part.copies
+        names.update({f"{p}buf": batch.buffer, f"{p}call": batch.call, f"{p}comp": part.comp, f"{p}what": batch.what})
+        if batch.inline is None:
+            call = [f"status = {p}call()"]
+        else:
+            inline, used = batch.inline(p)
+            names.update(used)
+            call = ["status = 0", *inline]
+        if self.trace is not None:
+            call.append(f"trace({p}comp, {p}what, list({p}buf), status)")
+        call.append(f"if status > WARNING: raise CallFailedError({p}comp, {p}what)")
+        for k, c in enumerate(copies):
+            names[f"{p}src{k}"] = c.source[0]
+            names[f"{p}ring{k}"] = c.ring
+        if part.sent is not None:  # a Boolean or Integer set: only when a value changed
+            names[f"{p}sent"] = part.sent
+            new = "".join(f"{p}src{k}[{c.source[1]}], " for k, c in enumerate(copies))
+            return [f"new = ({new})", f"if new != {p}sent[0]:",
+                    *(f"    {p}buf[{c.index}] = new[{k}]" for k, c in enumerate(copies)),
+                    *("    " + line for line in call), f"    {p}sent[0] = new"]
+        out = [f"{p}buf[{c.index}] = {p}src{k}[{c.source[1]}]" for k, c in enumerate(copies) if c.ring is None]
+        for k, c in enumerate(copies):
+            if c.ring is not None:
+                out += [f"{p}ring{k}.append({p}src{k}[{c.source[1]}])", f"{p}buf[{c.index}] = {p}ring{k}[0]"]
+        return out + call
 
     # ------------------------------------------------------------------ running
     def propagate_initial_values(self) -> None:
