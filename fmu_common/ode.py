@@ -1,8 +1,9 @@
 """Classical Runge-Kutta integration, for every model of the project that has no closed form.
 
-The plant's smooth models, the backstepping controller's prediction over the loop delay and the
-observer's prediction all step with :func:`rk4`. It runs on the hot path of their doSteps, so
-the step of an n-state system is written out once per n as straight-line code over scalars (as
+The plant's smooth models and the backstepping controller's prediction over the loop delay step
+with :func:`rk4`, the observer's prediction (three per doStep) with :func:`inline_rk4`, the
+same loop with the right-hand side written into it. It runs on the hot path of their doSteps,
+so the step of an n-state system is written out once as straight-line code over scalars (as
 :func:`collections.namedtuple` writes its classes): no list per stage, about a third of the cost
 of a loop over sequences. The arithmetic is the textbook form, term by term::
 
@@ -12,34 +13,47 @@ of a loop over sequences. The arithmetic is the textbook form, term by term::
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import types
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 Rhs = Callable[..., Sequence[float]]  # f(x0, x1, ...) -> (dx0/dt, dx1/dt, ...)
 
 _STEPPERS: dict[int, Callable[..., tuple[float, ...]]] = {}
+_INLINE_CODE: dict[tuple, types.CodeType] = {}
+
+
+def _loop(n: int, head: str, stage: Callable[[str, str], list[str]]) -> list[str]:
+    """The RK4 loop of an n-state system after the line ``head``; ``stage(k, x)`` sets k0.. from the state x.
+
+    Its own names begin with an underscore (a right-hand side written into it uses none such).
+    """
+    xs = ", ".join(f"_x{i}" for i in range(n))
+
+    def at(scale: str, k: str) -> str:
+        return ", ".join(f"_x{i} + {scale} * {k}{i}" for i in range(n))
+
+    return [head,
+            "    _half, _sixth = 0.5 * _dt, _dt / 6.0",
+            "    for _ in range(_steps):",
+            *("        " + line for line in stage("_a", xs)),
+            *("        " + line for line in stage("_b", at("_half", "_a"))),
+            *("        " + line for line in stage("_c", at("_half", "_b"))),
+            *("        " + line for line in stage("_d", at("_dt", "_c"))),
+            *(f"        _x{i} = _x{i} + _sixth * (_a{i} + 2.0 * _b{i} + 2.0 * _c{i} + _d{i})" for i in range(n)),
+            f"    return ({xs},)"]
+
+
+def _names(k: str, n: int) -> str:
+    return ", ".join(f"{k}{i}" for i in range(n)) + ","
 
 
 def _stepper(n: int) -> Callable[..., tuple[float, ...]]:
     """The RK4 loop of an n-state system: ``stepper(f, x0, ..., x_{n-1}, dt, steps)``."""
     found = _STEPPERS.get(n)
     if found is None:
-        xs = ", ".join(f"x{i}" for i in range(n))
-
-        def stage(scale: str, k: str) -> str:
-            return ", ".join(f"x{i} + {scale} * {k}{i}" for i in range(n))
-
-        def names(k: str) -> str:
-            return ", ".join(f"{k}{i}" for i in range(n)) + ","
-
-        lines = [f"def stepper(f, {xs}, dt, steps):",
-                 "    half, sixth = 0.5 * dt, dt / 6.0",
-                 "    for _ in range(steps):",
-                 f"        {names('a')} = f({xs})",
-                 f"        {names('b')} = f({stage('half', 'a')})",
-                 f"        {names('c')} = f({stage('half', 'b')})",
-                 f"        {names('d')} = f({stage('dt', 'c')})",
-                 *(f"        x{i} = x{i} + sixth * (a{i} + 2.0 * b{i} + 2.0 * c{i} + d{i})" for i in range(n)),
-                 f"    return ({xs},)"]
+        xs = ", ".join(f"_x{i}" for i in range(n))
+        lines = _loop(n, f"def stepper(_f, {xs}, _dt, _steps):", lambda k, x: [f"{_names(k, n)} = _f({x})"])
         namespace: dict[str, object] = {}
         exec(compile("\n".join(lines), f"<rk4 of {n} states>", "exec"), namespace)  # noqa: S102 - built from n alone
         found = _STEPPERS[n] = namespace["stepper"]  # type: ignore[assignment]
@@ -62,3 +76,34 @@ def rk4(f: Rhs, x: Sequence[float], dt: float, n: int = 1) -> tuple[float, ...]:
         Number of steps.
     """
     return _stepper(len(x))(f, *x, dt, n)
+
+
+def inline_rk4(states: Sequence[str], body: Sequence[str], derivatives: str, inputs: Sequence[str],
+               constants: Mapping[str, Any]) -> Callable[..., tuple[float, ...]]:
+    """:func:`rk4` with the right-hand side written into each stage: no call per stage (a third less time).
+
+    The right-hand side is source: the statements ``body`` and the expression ``derivatives``
+    (a tuple, one per state), over the names ``states`` (the stage's state), ``inputs`` (held
+    over the call) and ``constants`` (the function's globals: numbers and functions), none of
+    which begins with an underscore (the loop's own names do). The same
+    operations in the same order as :func:`rk4` with ``f`` written as that function: the same
+    floats, bit for bit.
+
+    Returns
+    -------
+    callable
+        ``stepper(x0, ..., x_{n-1}, dt, steps, *inputs)``: the state after ``steps`` steps of ``dt`` [s].
+    """
+    taken = [name for name in (*states, *inputs, *constants) if name.startswith("_")]
+    if taken:
+        raise ValueError(f"names beginning with an underscore are the RK4 loop's own: {taken}")
+    n = len(states)
+    key = (tuple(states), tuple(body), derivatives, tuple(inputs))
+    code = _INLINE_CODE.get(key)
+    if code is None:
+        xs = ", ".join(f"_x{i}" for i in range(n))
+        head = f"def stepper({xs}, _dt, _steps, {', '.join(inputs)}):"
+        lines = _loop(n, head, lambda k, x: [f"{', '.join(states)} = {x}", *body, f"{_names(k, n)} = {derivatives}"])
+        module = compile("\n".join(lines), f"<rk4 of {', '.join(states)}>", "exec")
+        code = _INLINE_CODE[key] = next(c for c in module.co_consts if isinstance(c, types.CodeType))
+    return types.FunctionType(code, dict(constants))

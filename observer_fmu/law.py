@@ -52,12 +52,16 @@ from typing import NamedTuple
 from fmu_common import drive, linalg, rig, rules
 from fmu_common.drive import DriveCoefficients, amplifier_output, dead_zone, encoder_quantum
 from fmu_common.linalg import Matrix
-from fmu_common.ode import rk4
+from fmu_common.ode import inline_rk4
 
 from .kernels import correct_encoders, predict_covariance
 
 #: Largest RK4 substep of the prediction [s].
 MAX_SUBSTEP = 1e-3
+#: The model's right-hand side, written into the RK4 stages (:func:`~fmu_common.ode.inline_rk4`):
+#: J1·ω1' = km·(u_r − ke·ω1)/R − Ts(x2) − d1,  J2·ω2' = Ts(x2) − α·tanh(b·ω2) − d2.
+_RHS_BODY = ("ts = C * dead_zone(q1 - q2, delta)", "tm = km * (u_r - ke * w1) / R")
+_RHS = "w1, (tm - ts - d1) / J1, w2, (ts - alpha * tanh(b * w2) - d2) / J2"
 #: Largest admissible history (steps of measurement lag that can be compensated).
 MAX_HISTORY = 64
 N_STATES = 6
@@ -252,25 +256,18 @@ class Observer:
         self.r = measurement_variance(p)
         d1, d2 = quanta(p)
         self.windows = (p.window * d1, p.window * d2)
-        self._model = (p.C, p.delta, p.km, p.ke, p.R, p.J1, p.J2, p.alpha, p.b, p.ka, p.u_max)
+        self._rk4 = inline_rk4(("q1", "w1", "q2", "w2"), _RHS_BODY, _RHS, ("u_r", "d1", "d2"), {
+            "C": p.C, "delta": p.delta, "km": p.km, "ke": p.ke, "R": p.R, "J1": p.J1, "J2": p.J2, "alpha": p.alpha,
+            "b": p.b, "tanh": math.tanh, "dead_zone": dead_zone})
         self._transitions: dict[float, tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]] = {}
 
     # -- the model
     def predict(self, x: Sequence[float], u_a: float, h: float) -> tuple[float, ...]:
         """The estimate after ``h`` seconds with ``u_a`` held (RK4, substeps <= MAX_SUBSTEP; d1, d2 held)."""
-        C, delta, km, ke, R, J1, J2, alpha, b, ka, u_max = self._model
-        u_r = amplifier_output(u_a, ka, u_max)
+        p = self.p
         n = max(1, math.ceil(h / MAX_SUBSTEP - 1e-9))
         d1, d2 = x[D1], x[D2]
-        tanh = math.tanh
-
-        def rhs(q1: float, w1: float, q2: float, w2: float) -> tuple[float, float, float, float]:
-            # J1·ω1' = km·(u_r − ke·ω1)/R − Ts(x2) − d1,  J2·ω2' = Ts(x2) − α·tanh(b·ω2) − d2
-            ts = C * dead_zone(q1 - q2, delta)
-            tm = km * (u_r - ke * w1) / R
-            return w1, (tm - ts - d1) / J1, w2, (ts - alpha * tanh(b * w2) - d2) / J2
-
-        return (*rk4(rhs, x[:D1], h / n, n), d1, d2)
+        return (*self._rk4(x[0], x[1], x[2], x[3], h / n, n, amplifier_output(u_a, p.ka, p.u_max), d1, d2), d1, d2)
 
     # -- the filter
     def transition(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:

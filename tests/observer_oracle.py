@@ -1,12 +1,18 @@
-"""The observer filter's covariance prediction and encoder correction as loops: the oracle of observer_fmu.kernels.
+"""The observer filter's covariance prediction and encoder correction as loops: the oracle of observer_fmu.kernels;
+its model's prediction as :func:`fmu_common.ode.rk4` of the equations written as a function.
 
-These are the loops the generated kernels were written out from (the same operations in the
-same order): ``tests/test_observer_law.py`` checks the kernels against them bit for bit.
+These are the loops the generated kernels were written out from, and the function the
+prediction's inlined right-hand side was written from (the same operations in the same order):
+``tests/test_observer_law.py`` checks the observer against them bit for bit.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+
+from fmu_common.drive import amplifier_output, dead_zone
+from fmu_common.ode import rk4
 
 N_STATES = 6
 _UPPER = tuple((i, j) for i in range(N_STATES) for j in range(i, N_STATES))
@@ -50,3 +56,17 @@ def correct_encoders(x: Sequence[float], prior: Sequence[float], y: Sequence[flo
         k0, k1 = k[i]
         post[6 * i + j] = post[6 * j + i] = prior[6 * i + j] - (k0 * c0[j] + k1 * c1[j])
     return corrected, tuple(post), (n0, n1)
+
+
+def predict(p, x: Sequence[float], u_a: float, h: float) -> tuple[float, ...]:
+    """The observer's model over ``h`` s with ``u_a`` held: RK4 in substeps of at most 1 ms, d1 and d2 held."""
+    u_r = amplifier_output(u_a, p.ka, p.u_max)
+    n = max(1, math.ceil(h / 1e-3 - 1e-9))
+    d1, d2 = x[4], x[5]
+
+    def rhs(q1: float, w1: float, q2: float, w2: float) -> tuple[float, float, float, float]:
+        ts = p.C * dead_zone(q1 - q2, p.delta)
+        tm = p.km * (u_r - p.ke * w1) / p.R
+        return w1, (tm - ts - d1) / p.J1, w2, (ts - p.alpha * math.tanh(p.b * w2) - d2) / p.J2
+
+    return (*rk4(rhs, x[:4], h / n, n), d1, d2)

@@ -175,6 +175,21 @@ def test_kernels_are_the_loops_bit_for_bit():
         assert kernels.correct_encoders(x, cov, y, r) == observer_oracle.correct_encoders(x, cov, y, r)
 
 
+def test_prediction_is_rk4_of_the_model_bit_for_bit():
+    """The inlined right-hand side is the model's equations: in the gap, in contact, saturated, in substeps."""
+    rng = np.random.default_rng(11)
+    p = ob.ObserverParameters()
+    observer = ob.Observer(p)
+    assert ob.MAX_SUBSTEP == 1e-3  # the oracle's substep
+    for case in range(300):
+        twist = p.delta * rng.uniform(-3.0, 3.0)  # a third of them inside the gap
+        q2 = rng.normal()
+        x = (q2 + twist, *rng.normal(scale=20.0, size=1).tolist(), q2, *rng.normal(scale=20.0, size=3).tolist())
+        u_a = rng.normal(scale=30.0)  # beyond the amplifier's limit at times
+        h = (1e-3, 5e-4, 3.5e-3, 1e-2)[case % 4]
+        assert observer.predict(x, u_a, h) == observer_oracle.predict(p, x, u_a, h)
+
+
 def test_kernels_are_what_the_generator_writes():
     from observer_fmu.derivation import generate_kernels
 
