@@ -9,13 +9,12 @@ In one process, interleaved run by run, median of ``--runs``, each in a child pr
 * **floor**: 5 trivial pythonfmu FMUs (one Real input, one Real output, a do_step of one
   addition; built here with plain pythonfmu, no project code), stepped by a plain fmpy loop:
   one ``setReal``, one ``getReal`` and one ``doStep`` per FMU per step. Every ratio is to it;
-* **master**: ``paper`` through the project's master, every step recorded (the run's
-  instantiation included: about 0.1 s, 5 µs per step of a 20 s run);
-* **ClosedLoop.fmu** through ``fmpy.simulate_fmu`` (per step, as the floor: the start-up,
-  extraction, parsing and instantiation, printed apart), and in fmusim (a C host: the whole
-  process, start-up included);
-* **libcosim** on ``paper``'s SSP (the SSP's own algorithm: the calling thread steps the FMUs),
-  against the master;
+* **master**, **ClosedLoop.fmu** through ``fmpy.simulate_fmu`` (every output recorded) and
+  **libcosim** on ``paper``'s SSP (the SSP's own algorithm: the calling thread steps the FMUs):
+  per step, as the floor (which times only its steps): a run of a twentieth of the time taken
+  from the whole run's, after a first short run for the imports; the start-up (loading,
+  extraction, instantiation) printed apart. libcosim is compared with the master;
+* **ClosedLoop.fmu in fmusim** (a C host, one output recorded): the whole process, start-up included;
 * **OMSimulator** on the same SSP (the whole process), against the master;
 * the **rig** (``paper-4096``: the loop on encoders through Sensors and DriveObserver), its
   real-time factor and ratio;
@@ -32,7 +31,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import textwrap
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -66,6 +64,18 @@ class Trivial(Fmi2Slave):
 
 
 # ---------------------------------------------------------------------------------------- child processes
+#: What the children that time a whole run print: the run's time per step times the steps (the
+#: start-up excluded, as in the floor: a run of a twentieth of the time taken from the whole run's,
+#: both after a first short run for the imports), and the start-up [s] (loading, instantiation).
+PACE = '''
+import sys, time
+def pace(run, stop):
+    run(stop / 20)
+    short, long = run(stop / 20), run(stop)
+    n, m = round(stop / 1e-3), round(stop / 20 / 1e-3)
+    per_step = (long - short) / (n - m)
+    print(per_step * n, long - per_step * n)
+'''
 CHILD = {
     "floor": '''
 import sys, time
@@ -91,46 +101,43 @@ for k in range(n):
 print(time.perf_counter() - t0)
 ''',
     "master": '''
-import resource, sys, time
 from scenarios.catalog import SCENARIOS
 from scenarios.master import Master
 stop = float(sys.argv[1])
 sc = SCENARIOS["paper"].shortened(stop)
-m = Master(sc.components, list(sc.connections), sc.variant_parameters())
-t0 = time.perf_counter()
-r = m.run(sc.stop_time, 1e-3, record=list(sc.record))
-wall = time.perf_counter() - t0
-assert r.stopped is None, r.stopped
-print(wall, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+def run(t):
+    m = Master(sc.components, list(sc.connections), sc.variant_parameters())
+    t0 = time.perf_counter()
+    r = m.run(t, 1e-3, record=list(sc.record))
+    assert r.stopped is None, r.stopped
+    return time.perf_counter() - t0
+pace(run, stop)
 ''',
     "closedloop": '''
-import sys, time
 from fmpy import simulate_fmu
 path, stop = sys.argv[1], float(sys.argv[2])
 def run(t):
     t0 = time.perf_counter()
-    simulate_fmu(path, stop_time=t, output_interval=1e-3, start_values={"switch.t_switch": t / 2})
+    simulate_fmu(path, stop_time=t, output_interval=1e-3, start_values={"switch.t_switch": stop / 2})
     return time.perf_counter() - t0
-run(0.01)  # the imports
-short, long = run(stop / 20), run(stop)
-n = round(stop / 1e-3)
-per_step = (long - short) / (n - round(stop / 20 / 1e-3))  # the start-up (extract, parse, instantiate) cancels
-print(per_step * n, long - per_step * n)
+pace(run, stop)
 ''',
     "libcosim": '''
-import sys, time
 from scenarios.interop.libcosim import run_ssp, to_ns
 ssp, stop, record, options = sys.argv[1], float(sys.argv[2]), sys.argv[3].split(","), sys.argv[4:]
-t0 = time.perf_counter()
-run_ssp(ssp, stop, to_ns(1e-3), record, use_annotation="annotated" in options)
-print(time.perf_counter() - t0)
+def run(t):
+    t0 = time.perf_counter()
+    run_ssp(ssp, t, to_ns(1e-3), record, use_annotation="annotated" in options)
+    return time.perf_counter() - t0
+pace(run, stop)
 ''',
 }
 
 
 def child(kind: str, *args: str, env: dict[str, str] | None = None) -> list[float]:
     """Run one child measurement; returns the numbers it printed."""
-    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(CHILD[kind]), *args], capture_output=True,
+    source = CHILD[kind] if kind == "floor" else PACE + CHILD[kind]
+    proc = subprocess.run([sys.executable, "-c", source, *args], capture_output=True,
                           text=True, cwd=ROOT, env=env, timeout=3600)
     if proc.returncode != 0:
         raise RuntimeError(f"{kind} failed ({proc.returncode}): {proc.stderr[-1500:]}")
@@ -203,13 +210,13 @@ def main() -> None:
             "shared: compare the ratios of one run, not absolute times across runs.\n" + "\n".join(lines) + "\n")
 
 
-#: ClosedLoop.fmu's start-up in fmpy.simulate_fmu (extraction, parsing, instantiation) per run [s].
-STARTUP: list[float] = []
+#: The start-up of each run of the cases timed by pace (loading, extraction, instantiation) [s].
+STARTUP: dict[str, list[float]] = {}
 
 
-def _kept(figures: list[float], into: list[float]) -> float:
-    """The first figure; the second kept in ``into``."""
-    into.append(figures[1])
+def _paced(case: str, figures: list[float]) -> float:
+    """A pace child's run time (start-up excluded); its start-up kept in STARTUP."""
+    STARTUP.setdefault(case, []).append(figures[1])
     return figures[0]
 
 
@@ -224,9 +231,9 @@ def process_cases(scenario: Scenario, stop: float, tmp: Path) -> dict[str, Calla
     record = "plant.omega1,plant.omega2,plant.q2,switch.u,abc.theta1_hat,abc.theta2_hat"
     cases = {
         "floor": lambda: child("floor", str(trivial), str(stop))[0],
-        "master": lambda: child("master", str(stop))[0],
-        "closedloop_fmpy": lambda: _kept(child("closedloop", loop, str(stop)), STARTUP),
-        "libcosim": lambda: child("libcosim", str(ssp), str(stop), record, "annotated")[0],
+        "master": lambda: _paced("master", child("master", str(stop))),
+        "closedloop_fmpy": lambda: _paced("closedloop_fmpy", child("closedloop", loop, str(stop))),
+        "libcosim": lambda: _paced("libcosim", child("libcosim", str(ssp), str(stop), record, "annotated")),
     }
     fmusim_path, oms = fmusim(), omsimulator()
     if fmusim_path:  # a C host: its only thread has no Python thread state
@@ -265,35 +272,37 @@ def table(med: dict[str, float], per_fmu: dict[str, float], rig_fmu: dict[str, f
     steps = round(stop / H)
     floor = med["floor"]
     us = {k: v / steps * 1e6 for k, v in med.items()}
+    def startup(key: str) -> str:
+        return f"{statistics.median(STARTUP[key]) * 1e3:.0f} ms" if key in STARTUP else ""
+
     out = [f"\n{stop:g} s of `paper` at h = 1 ms ({steps} steps), median of {runs} interleaved runs, one "
-           f"process each ({os.cpu_count()} cores, shared):\n",
-           "| case | µs per step | ratio | target |",
-           "|---|---|---|---|",
-           f"| floor: 5 trivial pythonfmu FMUs, one setReal/getReal/doStep each | {us['floor']:.1f} | 1.00 | |"]
+           f"process each ({os.cpu_count()} cores, shared). Per step, start-up excluded (as in the floor: the "
+           f"time of a run of {stop / 20:g} s taken from the whole run's), the start-up (loading, extraction, "
+           "instantiation) apart; the C hosts' whole process:\n",
+           "| case | µs per step | start-up | ratio | target |",
+           "|---|---|---|---|---|",
+           f"| floor: 5 trivial pythonfmu FMUs, one setReal/getReal/doStep each | {us['floor']:.1f} | | 1.00 | |"]
     rows = [("master", "`paper` through the master, every step recorded"),
-            ("closedloop_fmpy", "`ClosedLoop.fmu` in `fmpy.simulate_fmu`, every output recorded (start-up "
-             "excluded, as in the floor: a run of a twentieth of the time taken from the whole run's)"),
-            ("closedloop_fmusim", "`ClosedLoop.fmu` in fmusim (whole process)")]
+            ("closedloop_fmpy", "`ClosedLoop.fmu` in `fmpy.simulate_fmu`, every output recorded"),
+            ("closedloop_fmusim", "`ClosedLoop.fmu` in fmusim, one output recorded (whole process)")]
     for key, text in rows:
         if key in med:
-            out.append(f"| {text} | {us[key]:.1f} | {med[key] / floor:.2f} | {verdict(key, med[key] / floor)} |")
-    if STARTUP:
-        out.append(f"| `ClosedLoop.fmu`'s start-up in `fmpy.simulate_fmu` (extract, parse, instantiate) | "
-                   f"{statistics.median(STARTUP) * 1e3:.0f} ms per run | | |")
+            out.append(f"| {text} | {us[key]:.1f} | {startup(key)} | {med[key] / floor:.2f} | "
+                       f"{verdict(key, med[key] / floor)} |")
     libcosim = med["libcosim"] / med["master"]
     out.append(f"| `paper`'s SSP in libcosim (the calling thread steps the FMUs) | {us['libcosim']:.1f} | "
-               f"{libcosim:.2f} × master | {verdict('libcosim', libcosim)} |")
+               f"{startup('libcosim')} | {libcosim:.2f} × master | {verdict('libcosim', libcosim)} |")
     if "omsimulator" in med:
-        out.append(f"| `paper`'s SSP in OMSimulator (whole process) | {us['omsimulator']:.1f} | "
+        out.append(f"| `paper`'s SSP in OMSimulator (whole process) | {us['omsimulator']:.1f} | | "
                    f"{med['omsimulator'] / med['master']:.2f} × master | (INTEROP.md) |")
     rig_ratio, rig_rtf = rig_wall / floor, stop / rig_wall
-    out.append(f"| rig `paper-4096` (7 FMUs) through the master, in-process | {rig_wall / steps * 1e6:.1f} | "
-               f"{rig_ratio:.2f} | {verdict('rig_ratio', rig_ratio)} |")
-    out.append(f"| rig `paper-4096`, real-time factor | | {rig_rtf:.1f} | {verdict('rig_rtf', rig_rtf)} |")
+    out.append(f"| rig `paper-4096` (7 FMUs) through the master, in-process, start-up included | "
+               f"{rig_wall / steps * 1e6:.1f} | | {rig_ratio:.2f} | {verdict('rig_ratio', rig_ratio)} |")
+    out.append(f"| rig `paper-4096`, real-time factor | | | {rig_rtf:.1f} | {verdict('rig_rtf', rig_rtf)} |")
     abc = per_fmu["abc"] / steps * 1e6
     observer = rig_fmu["observer"] / steps * 1e6
-    out.append(f"| BacksteppingController doStep, through the master | {abc:.1f} | | {verdict('abc', abc)} |")
-    out.append(f"| DriveObserver doStep, through the master (rig) | {observer:.1f} | | "
+    out.append(f"| BacksteppingController doStep, through the master | {abc:.1f} | | | {verdict('abc', abc)} |")
+    out.append(f"| DriveObserver doStep, through the master (rig) | {observer:.1f} | | | "
                f"{verdict('observer', observer)} |")
     out.append("\nµs per doStep through the master: "
                + ", ".join(f"{k} {v / steps * 1e6:.1f}" for k, v in per_fmu.items())

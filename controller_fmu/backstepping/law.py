@@ -36,6 +36,7 @@ from math import tanh
 from typing import NamedTuple
 
 from fmu_common import rig, rules
+from fmu_common.ode import inline_rk4
 
 from . import generated_law
 
@@ -329,35 +330,32 @@ def corrected_law(x1: float, x2: float, x3: float, theta1_hat: float, theta2_hat
     return ControlOutput(*ev.varying(x1, x2, x3, theta1_hat, theta2_hat, yd, dyd, d2yd, d3yd, ev.k_varying)[:6])
 
 
+#: Model (10) with the estimates θ̂ = (t1, t2) and the command's b·u = ``bu`` held, as the RK4's right-hand side.
+_MODEL_BODY = ("s, f = x2 - t1 * tanh(a * x2), t2 * tanh(b * x1)",)
+_MODEL = "a1 * s - f, x3, a2 * s + f + bu - a3 * (x1 + x3)"
+
+
+def design_model_rk4(coeffs: KnownCoefficients, gains: BacksteppingGains) -> Callable[..., tuple[float, ...]]:
+    """RK4 of the design model (10): ``stepper(x1, x2, x3, h, steps, bu, t1, t2)`` (:func:`fmu_common.ode.inline_rk4`).
+
+    ``bu`` = a4·u, the command's term [rad/s²]; (t1, t2) the estimates θ̂ held over the steps.
+    """
+    return inline_rk4(("x1", "x2", "x3"), _MODEL_BODY, _MODEL, ("bu", "t1", "t2"),
+                      {"a1": coeffs.a1, "a2": coeffs.a2, "a3": coeffs.a3, "a": gains.a, "b": gains.b, "tanh": tanh})
+
+
 def predict_state(x: tuple[float, float, float], theta_hat: tuple[float, float], commands: tuple[float, ...],
-                  h: float, coeffs: KnownCoefficients, gains: BacksteppingGains) -> tuple[float, float, float]:
+                  h: float, a4: float, stepper: Callable[..., tuple[float, ...]]) -> tuple[float, ...]:
     """State of the design model (10) with the estimates θ̂ after ``len(commands)`` steps of ``h`` [s].
 
     One classical RK4 step per command [V], each held over its step, oldest first. Returns
-    (x1 [rad/s], x2 [rad], x3 [rad/s]). The steps are :func:`fmu_common.ode.rk4`'s textbook
-    form with model (10) written into each stage (no call per stage), the same arithmetic.
+    (x1 [rad/s], x2 [rad], x3 [rad/s]). ``a4`` is the command's coefficient [rad/(V·s²)],
+    ``stepper`` :func:`design_model_rk4` of the coefficients and gains.
     """
-    a1, a2, a3, a4 = coeffs.a1, coeffs.a2, coeffs.a3, coeffs.a4
-    a, b = gains.a, gains.b
     t1, t2 = theta_hat
     x1, x2, x3 = x
-    half, sixth = 0.5 * h, h / 6.0
     for u in commands:
-        bu = a4 * u
-        s, f = x2 - t1 * tanh(a * x2), t2 * tanh(b * x1)
-        p1, q1, r1 = a1 * s - f, x3, a2 * s + f + bu - a3 * (x1 + x3)
-        y1, y2, y3 = x1 + half * p1, x2 + half * q1, x3 + half * r1
-        s, f = y2 - t1 * tanh(a * y2), t2 * tanh(b * y1)
-        p2, q2, r2 = a1 * s - f, y3, a2 * s + f + bu - a3 * (y1 + y3)
-        y1, y2, y3 = x1 + half * p2, x2 + half * q2, x3 + half * r2
-        s, f = y2 - t1 * tanh(a * y2), t2 * tanh(b * y1)
-        p3, q3, r3 = a1 * s - f, y3, a2 * s + f + bu - a3 * (y1 + y3)
-        y1, y2, y3 = x1 + h * p3, x2 + h * q3, x3 + h * r3
-        s, f = y2 - t1 * tanh(a * y2), t2 * tanh(b * y1)
-        p4, q4, r4 = a1 * s - f, y3, a2 * s + f + bu - a3 * (y1 + y3)
-        x1 = x1 + sixth * (p1 + 2.0 * p2 + 2.0 * p3 + p4)
-        x2 = x2 + sixth * (q1 + 2.0 * q2 + 2.0 * q3 + q4)
-        x3 = x3 + sixth * (r1 + 2.0 * r2 + 2.0 * r3 + r4)
+        x1, x2, x3 = stepper(x1, x2, x3, h, 1, a4 * u, t1, t2)
     return x1, x2, x3
 
 

@@ -37,6 +37,7 @@ continuous-time Lyapunov proof: README.md has what they do, measured.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from math import tanh
 from typing import NamedTuple
@@ -150,9 +151,12 @@ class BacksteppingLaw:
     twist_trim_time: float = 0.0
     #: The corrected law's generated functions and constants (:func:`.law.corrected_evaluation`).
     corrected: bs.CorrectedEvaluation = field(init=False, repr=False, compare=False)
+    #: RK4 of the design model, for the prediction over the delay (:func:`.law.design_model_rk4`).
+    design_rk4: Callable[..., tuple[float, ...]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "corrected", bs.corrected_evaluation(self.coeffs, self.gains))
+        object.__setattr__(self, "design_rk4", bs.design_model_rk4(self.coeffs, self.gains))
 
     def evaluate(self, x: tuple[float, float, float], theta: tuple[float, float], ref: Reference) -> Evaluation:
         """The law at state ``x = (x1, x2, x3)``, estimates ``theta`` and reference ``ref``, unsaturated."""
@@ -315,7 +319,7 @@ class BacksteppingLaw:
         else:
             theta = st.theta
         cmds = self.plant_commands(st, applied, lag, known or not enable)
-        x_pred = bs.predict_state(x, theta, cmds, h, self.coeffs, self.gains)
+        x_pred = bs.predict_state(x, theta, cmds, h, self.coeffs.a4, self.design_rk4)
         if ref[1] or ref[2] or ref[3]:  # else constant: its own value ahead
             ref = reference_ahead(ref, len(cmds) * h)
         u_next = self.command_at(x_pred, theta, ref)
