@@ -336,7 +336,11 @@ class Observer:
         if t_sample > t + tol:
             raise ValueError(f"the sample is stamped t_sample = {t_sample!r} s, after the step's start t = {t!r} s")
         # the instant the sample was taken: most often one of the last (the newest first)
-        j = next((i for i in range(len(history) - 1, -1, -1) if abs(history[i].t - t_sample) <= tol), None)
+        j = None
+        for i in range(len(history) - 1, -1, -1):
+            if abs(history[i].t - t_sample) <= tol:
+                j = i
+                break
         if j is None:
             raise ValueError(f"the sample taken at t_sample = {t_sample!r} s is not in the history (the last "
                              f"{len(history)} communication points from {history[0].t!r} s; max_lag = {p.max_lag})")
