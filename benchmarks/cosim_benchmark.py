@@ -13,7 +13,8 @@ In one process, interleaved run by run, median of ``--runs``, each in a child pr
   **libcosim** on ``paper``'s SSP (the SSP's own algorithm: the calling thread steps the FMUs):
   per step, as the floor (which times only its steps): a run of a twentieth of the time taken
   from the whole run's, after a first short run for the imports; the start-up (loading,
-  extraction, instantiation) printed apart. libcosim is compared with the master;
+  extraction, instantiation) printed apart. libcosim is compared with the master, recording the
+  six signals the master's comparison uses, and recording nothing (its observer's share);
 * **ClosedLoop.fmu in fmusim** (a C host, one output recorded): the whole process, start-up included;
 * **OMSimulator** on the same SSP (the whole process), against the master;
 * the **rig** (``paper-4096``: the loop on encoders through Sensors and DriveObserver), its
@@ -124,7 +125,8 @@ pace(run, stop)
 ''',
     "libcosim": '''
 from scenarios.interop.libcosim import run_ssp, to_ns
-ssp, stop, record, options = sys.argv[1], float(sys.argv[2]), sys.argv[3].split(","), sys.argv[4:]
+ssp, stop, options = sys.argv[1], float(sys.argv[2]), sys.argv[4:]
+record = [r for r in sys.argv[3].split(",") if r]
 def run(t):
     t0 = time.perf_counter()
     run_ssp(ssp, t, to_ns(1e-3), record, use_annotation="annotated" in options)
@@ -234,6 +236,7 @@ def process_cases(scenario: Scenario, stop: float, tmp: Path) -> dict[str, Calla
         "master": lambda: _paced("master", child("master", str(stop))),
         "closedloop_fmpy": lambda: _paced("closedloop_fmpy", child("closedloop", loop, str(stop))),
         "libcosim": lambda: _paced("libcosim", child("libcosim", str(ssp), str(stop), record, "annotated")),
+        "libcosim_bare": lambda: _paced("libcosim_bare", child("libcosim", str(ssp), str(stop), "", "annotated")),
     }
     fmusim_path, oms = fmusim(), omsimulator()
     if fmusim_path:  # a C host: its only thread has no Python thread state
@@ -292,6 +295,9 @@ def table(med: dict[str, float], per_fmu: dict[str, float], rig_fmu: dict[str, f
     libcosim = med["libcosim"] / med["master"]
     out.append(f"| `paper`'s SSP in libcosim (the calling thread steps the FMUs) | {us['libcosim']:.1f} | "
                f"{startup('libcosim')} | {libcosim:.2f} × master | {verdict('libcosim', libcosim)} |")
+    bare = med["libcosim_bare"] / med["master"]
+    out.append(f"| the same, nothing recorded (libcosim's time-series observer off) | {us['libcosim_bare']:.1f} | "
+               f"{startup('libcosim_bare')} | {bare:.2f} × master | |")
     if "omsimulator" in med:
         out.append(f"| `paper`'s SSP in OMSimulator (whole process) | {us['omsimulator']:.1f} | | "
                    f"{med['omsimulator'] / med['master']:.2f} × master | (INTEROP.md) |")

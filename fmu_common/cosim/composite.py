@@ -132,11 +132,12 @@ class InProcess:
 
         return Batch(kind, tuple(names), buffer, write, f"set{kind} {names}", inline=inline)
 
-    def stepper(self, comp: str) -> Callable[[float, float], int]:
+    def stepper(self, comp: str) -> Callable[[float, float], int] | None:
         if comp == HOST:
-            return lambda t, h: 0
-        advance, word = self.members[comp].advance, self.word
-        return lambda t, h: word()[0] if advance(t, h) else max(word()[0], 3)
+            return None
+        member = self.members[comp]  # its status word is the composite's
+        advance = member.advance
+        return lambda t, h: member._status_word[0] if advance(t, h) else max(member._status_word[0], 3)
 
 
 def _dependencies(wiring: Wiring, output: Signal, initial: Mapping[str, Mapping[str, frozenset[str]]]) -> set[str]:

@@ -64,7 +64,7 @@ class Backend(Protocol):
 
     def batches(self, comp: str, names: Sequence[str], setter: bool) -> list[Batch]: ...
 
-    def stepper(self, comp: str) -> Callable[[float, float], int]: ...
+    def stepper(self, comp: str) -> Callable[[float, float], int] | None: ...
 
 
 @dataclass
@@ -112,6 +112,7 @@ class Engine:
         self.steppers = [(comp, backend.stepper(comp)) for comp in wiring.components]
         self.evaluate = self._program(self.evaluate_parts)
         self.transfer = self._program(self.transfer_parts)
+        self.do_steps = self._step_program()
 
     # ------------------------------------------------------------------ building
     def _build(self, ops: Sequence[Op]) -> list[Part]:
@@ -197,15 +198,21 @@ class Engine:
         """The recorded signals' values now."""
         return tuple([b[i] for b, i in self.record_cells])
 
-    def do_steps(self, t: float, h: float) -> None:
-        """Every component's doStep(t, h), in order."""
-        trace = self.trace
-        for comp, step in self.steppers:
-            status = step(t, h)
-            if trace is not None:
-                trace(comp, "fmi2DoStep", (t, h), status)
-            if status > WARNING:
-                raise CallFailedError(comp, f"doStep failed at t = {t:.3f} s")
+    def _step_program(self) -> Callable[[float, float], None]:
+        """``do_steps(t, h)``: every component's doStep(t, h), in order, as one generated function."""
+        names: dict[str, Any] = {"CallFailedError": CallFailedError, "WARNING": WARNING, "trace": self.trace}
+        lines = ["def do_steps(t, h):", "    pass"]
+        for j, (comp, step) in enumerate(self.steppers):
+            if step is None:  # a component that does not step (the composite's own inputs)
+                continue
+            names[f"s{j}_step"], names[f"s{j}_comp"] = step, comp
+            lines.append(f"    status = s{j}_step(t, h)")
+            if self.trace is not None:
+                lines.append(f"    trace(s{j}_comp, 'fmi2DoStep', (t, h), status)")
+            lines.append(f"    if status > WARNING: raise CallFailedError(s{j}_comp, "
+                         "f'doStep failed at t = {t:.3f} s')")
+        exec(compile("\n".join(lines), "<engine steps>", "exec"), names)  # noqa: S102 - our own source
+        return names["do_steps"]
 
     def steps(self, n_steps: int, time: Callable[[int], float], step: float | None = None,
               start: int = 0) -> Iterator[tuple[int, float]]:
