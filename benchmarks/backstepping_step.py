@@ -77,9 +77,9 @@ def paper_inputs(stop: float) -> tuple[list[Row], dict[str, Any]]:
     rows: list[Row] = []
 
     class Recorded(MODELS["BacksteppingController"]):  # type: ignore[misc, valid-type]
-        def do_step(self, current_time: float, step_size: float) -> bool:
+        def advance(self, current_time: float, step_size: float) -> bool:  # what the composite calls
             rows.append((*(getattr(self, n) for n in REALS), float(self.enable)))
-            return super().do_step(current_time, step_size)
+            return super().advance(current_time, step_size)
 
     class Paper(CompositeSlave):
         members = {n: Recorded if m == "BacksteppingController" else MODELS[m] for n, m in spec["members"].items()}

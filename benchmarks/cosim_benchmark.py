@@ -63,6 +63,24 @@ class Trivial(Fmi2Slave):
         return True
 '''
 
+#: FMPy's own share of ClosedLoop.fmu's figure: a trivial FMU with its outputs (17 Real, an Integer, a Boolean).
+OUTPUTS_LIKE_CLOSED_LOOP = '''
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+class Outputs(Fmi2Slave):
+    """17 Real outputs, an Integer and a Boolean, a do_step of one addition."""
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        for k in range(17):
+            setattr(self, f"y{k}", 0.0)
+            self.register_variable(Real(f"y{k}", causality=Fmi2Causality.output))
+        self.n, self.b = 0, False
+        self.register_variable(Integer("n", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
+        self.register_variable(Boolean("b", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
+    def do_step(self, current_time, step_size):
+        self.y0 = self.y0 + 1.0
+        return True
+'''
+
 
 # ---------------------------------------------------------------------------------------- child processes
 #: What the children that time a whole run print: the run's time per step times the steps (the
@@ -117,9 +135,10 @@ pace(run, stop)
     "closedloop": '''
 from fmpy import simulate_fmu
 path, stop = sys.argv[1], float(sys.argv[2])
+start = {"switch.t_switch": stop / 2} if "switch" in sys.argv[3:] else {}
 def run(t):
     t0 = time.perf_counter()
-    simulate_fmu(path, stop_time=t, output_interval=1e-3, start_values={"switch.t_switch": stop / 2})
+    simulate_fmu(path, stop_time=t, output_interval=1e-3, start_values=start)
     return time.perf_counter() - t0
 pace(run, stop)
 ''',
@@ -156,12 +175,13 @@ def timed_process(argv: list[str], env: dict[str, str] | None, cwd: Path | None 
     return wall
 
 
-def build_trivial(into: Path) -> Path:
-    script = into / "Trivial.py"
-    script.write_text(TRIVIAL)
+def build_trivial(into: Path, source: str = TRIVIAL, name: str = "Trivial") -> Path:
+    """A plain pythonfmu FMU of ``source`` (class ``name``), built in ``into``."""
+    script = into / f"{name}.py"
+    script.write_text(source)
     subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(script), "-d", str(into)], check=True,
                    capture_output=True, cwd=into)
-    return into / "Trivial.fmu"
+    return into / f"{name}.fmu"
 
 
 #: The targets (issue "Speed, second round"): name -> (what is compared, the limit, "<=" or ">=").
@@ -225,6 +245,7 @@ def _paced(case: str, figures: list[float]) -> float:
 def process_cases(scenario: Scenario, stop: float, tmp: Path) -> dict[str, Callable[[], float]]:
     """The cases timed in a process of their own, name -> a run's wall time [s]; the C hosts' where installed."""
     trivial = build_trivial(tmp)
+    outputs = build_trivial(tmp, OUTPUTS_LIKE_CLOSED_LOOP, "Outputs")
     from scenarios.interop.omsimulator import omsimulator
     from scenarios.interop.ssp import export_ssp
 
@@ -234,7 +255,8 @@ def process_cases(scenario: Scenario, stop: float, tmp: Path) -> dict[str, Calla
     cases = {
         "floor": lambda: child("floor", str(trivial), str(stop))[0],
         "master": lambda: _paced("master", child("master", str(stop))),
-        "closedloop_fmpy": lambda: _paced("closedloop_fmpy", child("closedloop", loop, str(stop))),
+        "closedloop_fmpy": lambda: _paced("closedloop_fmpy", child("closedloop", loop, str(stop), "switch")),
+        "fmpy_outputs": lambda: _paced("fmpy_outputs", child("closedloop", str(outputs), str(stop))),
         "libcosim": lambda: _paced("libcosim", child("libcosim", str(ssp), str(stop), record, "annotated")),
         "libcosim_bare": lambda: _paced("libcosim_bare", child("libcosim", str(ssp), str(stop), "", "annotated")),
     }
@@ -287,11 +309,13 @@ def table(med: dict[str, float], per_fmu: dict[str, float], rig_fmu: dict[str, f
            f"| floor: 5 trivial pythonfmu FMUs, one setReal/getReal/doStep each | {us['floor']:.1f} | | 1.00 | |"]
     rows = [("master", "`paper` through the master, every step recorded"),
             ("closedloop_fmpy", "`ClosedLoop.fmu` in `fmpy.simulate_fmu`, every output recorded"),
+            ("fmpy_outputs", "FMPy's own share of it: a trivial pythonfmu FMU with its outputs (17 Real, an "
+             "Integer, a Boolean) in `fmpy.simulate_fmu`"),
             ("closedloop_fmusim", "`ClosedLoop.fmu` in fmusim, one output recorded (whole process)")]
     for key, text in rows:
         if key in med:
-            out.append(f"| {text} | {us[key]:.1f} | {startup(key)} | {med[key] / floor:.2f} | "
-                       f"{verdict(key, med[key] / floor)} |")
+            target = verdict(key, med[key] / floor) if key in TARGETS else ""
+            out.append(f"| {text} | {us[key]:.1f} | {startup(key)} | {med[key] / floor:.2f} | {target} |")
     libcosim = med["libcosim"] / med["master"]
     out.append(f"| `paper`'s SSP in libcosim (the calling thread steps the FMUs) | {us['libcosim']:.1f} | "
                f"{startup('libcosim')} | {libcosim:.2f} × master | {verdict('libcosim', libcosim)} |")

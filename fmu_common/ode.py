@@ -23,10 +23,12 @@ _STEPPERS: dict[int, Callable[..., tuple[float, ...]]] = {}
 _INLINE_CODE: dict[tuple, types.CodeType] = {}
 
 
-def _loop(n: int, head: str, stage: Callable[[str, str], list[str]]) -> list[str]:
+def _loop(n: int, head: str, stage: Callable[[str, str], list[str]], each: str = "_", per_step: Sequence[str] = (),
+          over: str = "range(_steps)") -> list[str]:
     """The RK4 loop of an n-state system after the line ``head``; ``stage(k, x)`` sets k0.. from the state x.
 
-    Its own names begin with an underscore (a right-hand side written into it uses none such).
+    The loop runs ``for <each> in <over>:``, the statements ``per_step`` first in each step. Its
+    own names begin with an underscore (a right-hand side written into it uses none such).
     """
     xs = ", ".join(f"_x{i}" for i in range(n))
 
@@ -35,7 +37,8 @@ def _loop(n: int, head: str, stage: Callable[[str, str], list[str]]) -> list[str
 
     return [head,
             "    _half, _sixth = 0.5 * _dt, _dt / 6.0",
-            "    for _ in range(_steps):",
+            f"    for {each} in {over}:",
+            *("        " + line for line in per_step),
             *("        " + line for line in stage("_a", xs)),
             *("        " + line for line in stage("_b", at("_half", "_a"))),
             *("        " + line for line in stage("_c", at("_half", "_b"))),
@@ -79,31 +82,38 @@ def rk4(f: Rhs, x: Sequence[float], dt: float, n: int = 1) -> tuple[float, ...]:
 
 
 def inline_rk4(states: Sequence[str], body: Sequence[str], derivatives: str, inputs: Sequence[str],
-               constants: Mapping[str, Any]) -> Callable[..., tuple[float, ...]]:
+               constants: Mapping[str, Any], step_input: str | None = None,
+               per_step: Sequence[str] = ()) -> Callable[..., tuple[float, ...]]:
     """:func:`rk4` with the right-hand side written into each stage: no call per stage (a third less time).
 
     The right-hand side is source: the statements ``body`` and the expression ``derivatives``
     (a tuple, one per state), over the names ``states`` (the stage's state), ``inputs`` (held
     over the call) and ``constants`` (the function's globals: numbers and functions), none of
-    which begins with an underscore (the loop's own names do). The same
-    operations in the same order as :func:`rk4` with ``f`` written as that function: the same
-    floats, bit for bit.
+    which begins with an underscore (the loop's own names do). The same operations in the same
+    order as :func:`rk4` with ``f`` written as that function: the same floats, bit for bit.
+
+    With ``step_input``, an input held over one step only: the stepper takes its values, one per
+    step, instead of a number of steps, and runs the statements ``per_step`` at the start of each
+    step (what the stages need of it), as one :func:`rk4` step per value would.
 
     Returns
     -------
     callable
-        ``stepper(x0, ..., x_{n-1}, dt, steps, *inputs)``: the state after ``steps`` steps of ``dt`` [s].
+        ``stepper(x0, ..., x_{n-1}, dt, steps, *inputs)``: the state after ``steps`` steps of ``dt``
+        [s] (with ``step_input``: ``steps`` is the sequence of its values).
     """
-    taken = [name for name in (*states, *inputs, *constants) if name.startswith("_")]
+    taken = [name for name in (*states, *inputs, *constants, *([step_input] if step_input else []))
+             if name.startswith("_")]
     if taken:
         raise ValueError(f"names beginning with an underscore are the RK4 loop's own: {taken}")
     n = len(states)
-    key = (tuple(states), tuple(body), derivatives, tuple(inputs))
+    key = (tuple(states), tuple(body), derivatives, tuple(inputs), step_input, tuple(per_step))
     code = _INLINE_CODE.get(key)
     if code is None:
         xs = ", ".join(f"_x{i}" for i in range(n))
         head = f"def stepper({xs}, _dt, _steps, {', '.join(inputs)}):"
-        lines = _loop(n, head, lambda k, x: [f"{', '.join(states)} = {x}", *body, f"{_names(k, n)} = {derivatives}"])
+        lines = _loop(n, head, lambda k, x: [f"{', '.join(states)} = {x}", *body, f"{_names(k, n)} = {derivatives}"],
+                      *((step_input, per_step, "_steps") if step_input else ()))
         module = compile("\n".join(lines), f"<rk4 of {', '.join(states)}>", "exec")
         code = _INLINE_CODE[key] = next(c for c in module.co_consts if isinstance(c, types.CodeType))
     return types.FunctionType(code, dict(constants))

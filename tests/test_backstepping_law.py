@@ -419,7 +419,7 @@ def test_prediction_is_rk4_of_the_design_model():
                 return COEFFS.a1 * s - f, x3, COEFFS.a2 * s + f + COEFFS.a4 * u - COEFFS.a3 * (x1 + x3)
 
             want = rk4(rhs, want, 1e-3)
-        assert bs.predict_state(x, th, cmds, 1e-3, COEFFS.a4, bs.design_model_rk4(COEFFS, GAINS)) == want
+        assert bs.predict_state(x, th, cmds, 1e-3, bs.design_model_rk4(COEFFS, GAINS)) == want
 
 
 def test_generated_law_imports_only_math():

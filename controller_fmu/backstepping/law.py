@@ -330,33 +330,30 @@ def corrected_law(x1: float, x2: float, x3: float, theta1_hat: float, theta2_hat
     return ControlOutput(*ev.varying(x1, x2, x3, theta1_hat, theta2_hat, yd, dyd, d2yd, d3yd, ev.k_varying)[:6])
 
 
-#: Model (10) with the estimates θ̂ = (t1, t2) and the command's b·u = ``bu`` held, as the RK4's right-hand side.
+#: Model (10) with the estimates θ̂ = (t1, t2) held and the command u held over each step, as the RK4's right-hand side.
 _MODEL_BODY = ("s, f = x2 - t1 * tanh(a * x2), t2 * tanh(b * x1)",)
 _MODEL = "a1 * s - f, x3, a2 * s + f + bu - a3 * (x1 + x3)"
 
 
 def design_model_rk4(coeffs: KnownCoefficients, gains: BacksteppingGains) -> Callable[..., tuple[float, ...]]:
-    """RK4 of the design model (10): ``stepper(x1, x2, x3, h, steps, bu, t1, t2)`` (:func:`fmu_common.ode.inline_rk4`).
+    """RK4 of the design model (10): ``stepper(x1, x2, x3, h, commands, t1, t2)``, one step per command u [V].
 
-    ``bu`` = a4·u, the command's term [rad/s²]; (t1, t2) the estimates θ̂ held over the steps.
+    (t1, t2) are the estimates θ̂ held over the steps (:func:`fmu_common.ode.inline_rk4`).
     """
-    return inline_rk4(("x1", "x2", "x3"), _MODEL_BODY, _MODEL, ("bu", "t1", "t2"),
-                      {"a1": coeffs.a1, "a2": coeffs.a2, "a3": coeffs.a3, "a": gains.a, "b": gains.b, "tanh": tanh})
+    return inline_rk4(("x1", "x2", "x3"), _MODEL_BODY, _MODEL, ("t1", "t2"),
+                      {"a1": coeffs.a1, "a2": coeffs.a2, "a3": coeffs.a3, "a4": coeffs.a4, "a": gains.a,
+                       "b": gains.b, "tanh": tanh}, step_input="u", per_step=("bu = a4 * u",))
 
 
 def predict_state(x: tuple[float, float, float], theta_hat: tuple[float, float], commands: tuple[float, ...],
-                  h: float, a4: float, stepper: Callable[..., tuple[float, ...]]) -> tuple[float, ...]:
+                  h: float, stepper: Callable[..., tuple[float, ...]]) -> tuple[float, ...]:
     """State of the design model (10) with the estimates θ̂ after ``len(commands)`` steps of ``h`` [s].
 
     One classical RK4 step per command [V], each held over its step, oldest first. Returns
-    (x1 [rad/s], x2 [rad], x3 [rad/s]). ``a4`` is the command's coefficient [rad/(V·s²)],
-    ``stepper`` :func:`design_model_rk4` of the coefficients and gains.
+    (x1 [rad/s], x2 [rad], x3 [rad/s]). ``stepper`` is :func:`design_model_rk4` of the
+    coefficients and gains.
     """
-    t1, t2 = theta_hat
-    x1, x2, x3 = x
-    for u in commands:
-        x1, x2, x3 = stepper(x1, x2, x3, h, 1, a4 * u, t1, t2)
-    return x1, x2, x3
+    return stepper(x[0], x[1], x[2], h, commands, theta_hat[0], theta_hat[1])
 
 
 def paper_law(x1: float, x2: float, x3: float, theta1_hat: float, theta2_hat: float, yd: float,

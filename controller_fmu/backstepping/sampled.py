@@ -319,7 +319,7 @@ class BacksteppingLaw:
         else:
             theta = st.theta
         cmds = self.plant_commands(st, applied, lag, known or not enable)
-        x_pred = bs.predict_state(x, theta, cmds, h, self.coeffs.a4, self.design_rk4)
+        x_pred = bs.predict_state(x, theta, cmds, h, self.design_rk4)
         if ref[1] or ref[2] or ref[3]:  # else constant: its own value ahead
             ref = reference_ahead(ref, len(cmds) * h)
         u_next = self.command_at(x_pred, theta, ref)
