@@ -17,10 +17,10 @@ In one process, interleaved run by run, median of ``--runs``, each in a child pr
   six signals the master's comparison uses, and recording nothing (its observer's share);
 * **ClosedLoop.fmu in fmusim** (a C host, one output recorded): the whole process, start-up included;
 * **OMSimulator** on the same SSP (the whole process), against the master;
-* the **rig** (``paper-4096``: the loop on encoders through Sensors and DriveObserver), its
-  real-time factor and ratio;
-* µs per doStep of each FMU, from a timed master run (``time_steps=True``), the backstepping's
-  and the observer's beside their targets.
+* the **rig** (``paper-4096``: the loop on encoders through Sensors and DriveObserver) through
+  the master, per step as the master's, its ratio and real-time factor;
+* µs per doStep of each FMU, medians of ``--runs`` timed master runs (``time_steps=True``), the
+  backstepping's and the observer's beside their targets.
 """
 
 from __future__ import annotations
@@ -122,8 +122,9 @@ print(time.perf_counter() - t0)
     "master": '''
 from scenarios.catalog import SCENARIOS
 from scenarios.master import Master
-stop = float(sys.argv[1])
-sc = SCENARIOS["paper"].shortened(stop)
+stop, name, variant = float(sys.argv[1]), sys.argv[2], sys.argv[3:]
+sc = SCENARIOS[name].shortened(stop)
+sc = sc.variant(variant[0]) if variant else sc
 def run(t):
     m = Master(sc.components, list(sc.connections), sc.variant_parameters())
     t0 = time.perf_counter()
@@ -220,10 +221,10 @@ def main() -> None:
             times[name].append(measure())
         print(f"run {run + 1}/{args.runs} done", file=sys.stderr)
     med = {k: statistics.median(v) for k, v in times.items()}
-    per_fmu, rig_fmu, rig_wall = master_timings(scenario, stop, args.runs)
-    lines = table(med, per_fmu, rig_fmu, rig_wall, stop, args.runs)
+    per_fmu, rig_fmu = master_timings(scenario, stop, args.runs)
+    lines = table(med, per_fmu, rig_fmu, stop, args.runs)
     print("\n".join(lines))
-    print(json.dumps({"median_s": med, "rig_wall_s": rig_wall, "stop_time": stop, "runs": args.runs}))
+    print(json.dumps({"median_s": med, "stop_time": stop, "runs": args.runs}))
     if args.markdown:
         command = "python benchmarks/cosim_benchmark.py " + " ".join(sys.argv[1:])
         args.markdown.write_text(
@@ -254,7 +255,8 @@ def process_cases(scenario: Scenario, stop: float, tmp: Path) -> dict[str, Calla
     record = "plant.omega1,plant.omega2,plant.q2,switch.u,abc.theta1_hat,abc.theta2_hat"
     cases = {
         "floor": lambda: child("floor", str(trivial), str(stop))[0],
-        "master": lambda: _paced("master", child("master", str(stop))),
+        "master": lambda: _paced("master", child("master", str(stop), "paper")),
+        "rig": lambda: _paced("rig", child("master", str(stop), "rig", "paper-4096")),
         "closedloop_fmpy": lambda: _paced("closedloop_fmpy", child("closedloop", loop, str(stop), "switch")),
         "fmpy_outputs": lambda: _paced("fmpy_outputs", child("closedloop", str(outputs), str(stop))),
         "libcosim": lambda: _paced("libcosim", child("libcosim", str(ssp), str(stop), record, "annotated")),
@@ -272,27 +274,22 @@ def process_cases(scenario: Scenario, stop: float, tmp: Path) -> dict[str, Calla
     return cases
 
 
-def master_timings(scenario: Scenario, stop: float, runs: int) -> tuple[dict[str, float], dict[str, float], float]:
-    """Seconds in doStep per FMU from timed master runs in this process, ``scenario``'s and the rig's.
-
-    The rig (``paper-4096``) runs ``runs`` times: its figures are the last run's, and its median wall time [s].
-    """
+def master_timings(scenario: Scenario, stop: float, runs: int) -> tuple[dict[str, float], dict[str, float]]:
+    """Seconds in doStep per FMU, medians of ``runs`` timed master runs in this process: ``scenario``'s, the rig's."""
     from scenarios.master import Master
 
-    with Master(scenario.components, list(scenario.connections), scenario.variant_parameters()) as m:
-        per_fmu = m.run(scenario.stop_time, H, record=list(scenario.record), time_steps=True).extra["doStep_s"]
     rig = SCENARIOS["rig"].shortened(stop).variant("paper-4096")
-    rig_walls, rig_fmu = [], {}
+    found: dict[str, list[dict[str, float]]] = {"paper": [], "rig": []}
     for _ in range(runs):
-        with Master(rig.components, list(rig.connections), rig.variant_parameters()) as m:
-            started = time.perf_counter()
-            rig_fmu = m.run(rig.stop_time, H, record=list(rig.record), time_steps=True).extra["doStep_s"]
-            rig_walls.append(time.perf_counter() - started)
-    return per_fmu, rig_fmu, statistics.median(rig_walls)
+        for key, sc in (("paper", scenario), ("rig", rig)):
+            with Master(sc.components, list(sc.connections), sc.variant_parameters()) as m:
+                found[key].append(m.run(sc.stop_time, H, record=list(sc.record), time_steps=True).extra["doStep_s"])
+    per_fmu, rig_fmu = ({c: statistics.median(r[c] for r in found[key]) for c in found[key][0]} for key in found)
+    return per_fmu, rig_fmu
 
 
-def table(med: dict[str, float], per_fmu: dict[str, float], rig_fmu: dict[str, float], rig_wall: float,
-          stop: float, runs: int) -> list[str]:
+def table(med: dict[str, float], per_fmu: dict[str, float], rig_fmu: dict[str, float], stop: float,
+          runs: int) -> list[str]:
     """The Markdown table of the figures against their targets, and the µs per doStep of each FMU."""
     steps = round(stop / H)
     floor = med["floor"]
@@ -325,9 +322,9 @@ def table(med: dict[str, float], per_fmu: dict[str, float], rig_fmu: dict[str, f
     if "omsimulator" in med:
         out.append(f"| `paper`'s SSP in OMSimulator (whole process) | {us['omsimulator']:.1f} | | "
                    f"{med['omsimulator'] / med['master']:.2f} × master | (INTEROP.md) |")
-    rig_ratio, rig_rtf = rig_wall / floor, stop / rig_wall
-    out.append(f"| rig `paper-4096` (7 FMUs) through the master, in-process, start-up included | "
-               f"{rig_wall / steps * 1e6:.1f} | | {rig_ratio:.2f} | {verdict('rig_ratio', rig_ratio)} |")
+    rig_ratio, rig_rtf = med["rig"] / floor, stop / med["rig"]
+    out.append(f"| rig `paper-4096` (7 FMUs) through the master | {us['rig']:.1f} | {startup('rig')} | "
+               f"{rig_ratio:.2f} | {verdict('rig_ratio', rig_ratio)} |")
     out.append(f"| rig `paper-4096`, real-time factor | | | {rig_rtf:.1f} | {verdict('rig_rtf', rig_rtf)} |")
     abc = per_fmu["abc"] / steps * 1e6
     observer = rig_fmu["observer"] / steps * 1e6

@@ -128,14 +128,14 @@ def run_ssp(ssp: Path, stop_time: float, step_ns: int, record: list[str] | tuple
         get, ctype = getters[vtype]
         values, steps, tpoints = (ctype * n)(), (ctypes.c_int64 * n)(), (ctypes.c_int64 * n)()
         got = get(obs_ptr, slave, vr, 0, n, values, steps, tpoints)
-        if got != n or list(steps) != list(range(n)):
+        if got != n or not np.array_equal(np.ctypeslib.as_array(steps), np.arange(n)):
             raise LibcosimError(f"{name}: libcosim returned {got} samples, expected {n} (steps 0..{n_steps})")
-        t = np.array(tpoints[:], dtype=np.int64)
+        t = np.ctypeslib.as_array(tpoints)  # views of the arrays, no copy through Python lists
         if times is None:
             times = t
         elif not np.array_equal(times, t):
             raise LibcosimError(f"{name}: sample times differ between signals")
-        data[name] = np.array(values[:], dtype=float)
+        data[name] = np.ctypeslib.as_array(values).astype(float)
     time_s = (times if times is not None else np.arange(n, dtype=np.int64) * step_ns) / NS
     return RunResult(time_s, data, None, {"step_ns": step_ns, "engine": "libcosim"})
 
