@@ -141,6 +141,9 @@ class DriveSlave(Fmi2Slave):
     #: Put before a variable's name in a refusal: ``"abc."`` for a member of a composite FMU, whose
     #: host knows the variable as ``abc.J1``.
     name_prefix: str = ""
+    #: A refused step leaves the state as it was (step() computes first and assigns last); a
+    #: composite's may not (a member may refuse after others stepped).
+    step_is_atomic: bool = True
     # Built on first use, after the subclass declared its variables.
     _fmi_getters: dict[str, dict[int, Callable[[], Any]]] | None = None
 
@@ -457,8 +460,8 @@ class DriveSlave(Fmi2Slave):
         try:
             self.step(current_time, step_size)
         except Exception as exc:  # noqa: BLE001
-            self.error(f"doStep failed at t = {current_time:.9g} s, h = {step_size:.9g} s: {exc}; "
-                       "state unchanged")
+            unchanged = "; state unchanged" if self.step_is_atomic else ""
+            self.error(f"doStep failed at t = {current_time:.9g} s, h = {step_size:.9g} s: {exc}{unchanged}")
             return False
         self.time = current_time + step_size
         self._now.clear()

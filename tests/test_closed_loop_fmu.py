@@ -112,6 +112,42 @@ def test_a_member_refusal_is_an_error_with_its_name(fmus):
     inst.free()
 
 
+def test_a_non_finite_value_between_members_stops_the_loop_until_a_saved_state(fmus, tmp_path):
+    """A value no host set (the plant's speed made infinite) is refused by the member it goes into.
+
+    In-process, as the FMU's binary runs it: the status word cleared before each call.
+    """
+    import math
+    import zipfile
+
+    from closed_loop_fmu.fmu import ClosedLoop
+
+    zipfile.ZipFile(fmus["ClosedLoop"]).extractall(tmp_path)
+    loop = ClosedLoop(instance_name="loop", resources=str(tmp_path / "resources"))
+
+    def call(method, *args):
+        loop._status_word[0] = 0
+        return method(*args)
+
+    call(loop.setup_experiment, 0.0)
+    call(loop.enter_initialization_mode)
+    call(loop.exit_initialization_mode)
+    assert call(loop.do_step, 0.0, 1e-3)
+    saved = call(loop._get_fmu_state)
+    plant = loop._fmi_members["plant"]
+    q1, _, q2, w2 = plant.state.x
+    plant.state = type(plant.state)((q1, math.inf, q2, w2), plant.state.mode)
+    assert not call(loop.do_step, 1e-3, 1e-3)
+    assert not call(loop.do_step, 1e-3, 1e-3)  # stopped: no member steps on a half-evaluated loop
+    errors = [m.msg for m in loop.log_queue if m.status.name == "error"]
+    assert errors[0].startswith("loop.pid: setReal: refused pid.omega1 = inf"), errors
+    assert "pid refused setReal ['omega1', 'omega2', 'r']; the closed loop stopped inside the step" in errors[1]
+    assert errors[2].startswith("loop: doStep refused: the instance is in failed"), errors
+    assert len(errors) == 3, errors
+    call(loop._set_fmu_state, saved)
+    assert call(loop.do_step, 1e-3, 1e-3)  # a saved state goes on
+
+
 def test_a_parameter_a_member_refuses_keeps_the_fmu_in_initialization(fmus):
     inst = Instance(fmus["ClosedLoop"])
     inst.fmu.setupExperiment(startTime=0.0)

@@ -23,8 +23,9 @@ values of the current time are evaluated (unless a read of an output has done it
 the inputs were set), then for each internal step
 the members' inputs are set, every member steps, and the values of the next time are evaluated
 (the last one when an output is read or at the next doStep, after the host set its inputs).
-A member that refuses a call inside a step stops the composite there: that doStep answers
-fmi2Error, and the instance must be reset (or a saved state set) to go on.
+A member that refuses a call inside a step, or in the evaluation a read of the outputs makes,
+stops the composite there: that doStep (or read) answers fmi2Error, no member steps on a
+half-evaluated loop, and the instance must be reset (or a saved state set) to go on.
 """
 
 from __future__ import annotations
@@ -86,8 +87,8 @@ class InProcess:
             buffer[:] = [values[n] for n in names]
             return 0
 
-        def inline(p: str) -> tuple[list[str], dict[str, Any]]:
-            return [f"{p}buf[{j}] = {p}values[{n!r}]" for j, n in enumerate(names)], {f"{p}values": values}
+        def inline(p: str, _: list[str] | None) -> tuple[list[str], dict[str, Any], bool]:
+            return [f"{p}buf[{j}] = {p}values[{n!r}]" for j, n in enumerate(names)], {f"{p}values": values}, False
 
         return Batch("Real", tuple(names), buffer, read, f"read {names}", inline=inline)
 
@@ -99,9 +100,9 @@ class InProcess:
             buffer[:] = [g() for g in getters]
             return 0
 
-        def inline(p: str) -> tuple[list[str], dict[str, Any]]:
+        def inline(p: str, _: list[str] | None) -> tuple[list[str], dict[str, Any], bool]:
             return ([f"{p}buf[{j}] = {p}g{j}()" for j in range(len(names))],
-                    {f"{p}g{j}": g for j, g in enumerate(getters)})
+                    {f"{p}g{j}": g for j, g in enumerate(getters)}, False)
 
         return Batch(kind, tuple(names), buffer, read, f"get{kind} {names}", inline=inline)
 
@@ -120,15 +121,18 @@ class InProcess:
             now.clear()
             return 0
 
-        def inline(p: str) -> tuple[list[str], dict[str, Any]]:
-            stores = [f"{p}state[{n!r}] = {p}buf[{j}]" for j, n in enumerate(names)] + [f"{p}now.clear()"]
+        def inline(p: str, values: list[str] | None) -> tuple[list[str], dict[str, Any], bool]:
+            # the values as locals when they come from their cells (write() takes them from the buffer)
+            first = [f"{p}v{j} = {v}" for j, v in enumerate(values)] if values else []
+            refs = [f"{p}v{j}" for j in range(len(names))] if values else [f"{p}buf[{j}]" for j in range(len(names))]
+            stores = [f"{p}state[{n!r}] = {r}" for n, r in zip(names, refs, strict=True)] + [f"{p}now.clear()"]
             used = {f"{p}state": state, f"{p}now": now}
             if kind != "Real":
-                return stores, used
+                return first + stores, used, False
             # All finite when their sum is (an overflow of the sum takes write(), which sets them all).
-            total = " + ".join(f"{p}buf[{j}]" for j in range(len(names)))
-            return [f"x = {total}", "if x - x == 0.0:", *("    " + line for line in stores),
-                    "else:", f"    status = {p}call()"], used
+            fill = [f"    {p}buf[{j}] = {r}" for j, r in enumerate(refs)] if values else []
+            return [*first, f"x = {' + '.join(refs)}", "if x - x == 0.0:", *("    " + line for line in stores),
+                    "else:", *fill, f"    status = {p}call()"], used, True
 
         return Batch(kind, tuple(names), buffer, write, f"set{kind} {names}", inline=inline)
 
@@ -173,7 +177,7 @@ class CompositeSlave(DriveSlave):
     outputs: Sequence[str] = ()
     start_values: Mapping[str, Any] = {}
     step_size: float = 1e-3
-    step_is_atomic = False  # a member may refuse after others stepped (see the module docstring)
+    step_is_atomic = False  # a member may refuse after others stepped (the module docstring)
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -280,11 +284,19 @@ class CompositeSlave(DriveSlave):
         return self._status_word
 
     def _evaluate(self) -> None:
+        # for a read of the outputs: a member that refuses a value stops the loop, as inside a step
         try:
             self._fmi_engine.evaluate()
         except CallFailedError as exc:
-            self.error(f"{exc.comp} refused {exc.what}")
+            self.error(self._stopped(exc, f"at t = {self.time:.9g} s"))
         self._evaluated = True
+
+    def _stopped(self, exc: CallFailedError, where: str) -> str:
+        """Stop the loop after a member's refusal: the instance goes on only after a reset or a saved state."""
+        self.fmi_mode = "failed"
+        self.failed_reason = f"{exc.comp} refused {exc.what}"
+        return (f"{self.failed_reason}; the closed loop stopped {where}: reset the instance or set a saved state "
+                "to go on")
 
     def _route(self, kind: str, vrs: list[int], values: list[Any]) -> None:
         """Set the members' parameters through them; the composite's own values (inputs, h) here.
@@ -399,9 +411,9 @@ class CompositeSlave(DriveSlave):
         if target == self._k:  # a step that ends where this one is: nothing to do
             return
         engine = self._fmi_engine
-        if not self._evaluated:
-            self._evaluate()
         try:
+            if not self._evaluated:
+                engine.evaluate()
             while self._k < target:
                 engine.transfer()
                 engine.do_steps(self._start_time + self._k * grid, grid)
@@ -409,10 +421,8 @@ class CompositeSlave(DriveSlave):
                 if self._k < target:
                     engine.evaluate()
         except CallFailedError as exc:
-            self.fmi_mode = "failed"
-            raise ValueError(f"{exc.comp} refused {exc.what}; the closed loop stopped inside the step, at "
-                             f"t = {self._start_time + self._k * grid:.9g} s: reset the instance or set a saved "
-                             "state to go on") from None
+            raise ValueError(self._stopped(exc, f"inside the step, at t = {self._start_time + self._k * grid:.9g} "
+                                                "s")) from None
         self._evaluated = False
 
     # ------------------------------------------------------------------ state

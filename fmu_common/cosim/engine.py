@@ -44,10 +44,11 @@ class Batch:
     ``buffer`` holds the values (a ctypes array for the FMI backend, a list in-process);
     ``call()`` reads them into it (get) or sends them from it (set) and returns the status;
     ``native`` is what the C loop needs of it (the FMI backend's function and arrays);
-    ``inline``, given a prefix for its names, the statements that do what ``call()`` does, for the
-    engine's generated code, and the objects they name: they read or fill ``<prefix>buf`` (the
-    buffer) and set ``status`` when it is not 0 (they may call ``<prefix>call``, the call itself,
-    on a rare path).
+    ``inline(prefix, values)``, the statements that do what ``call()`` does, for the engine's
+    generated code: the lines, the objects they name (names beginning with ``prefix``), and
+    whether they may fail (then they set ``status`` when it is not 0; they may call
+    ``<prefix>call``, the call itself, on a rare path). A get fills ``<prefix>buf``; a set sends
+    ``values`` (an expression per value) or, when None, what is in ``<prefix>buf``.
     """
 
     kind: str  # "Real", "Integer" or "Boolean" (Enumeration: Integer)
@@ -56,7 +57,7 @@ class Batch:
     call: Callable[[], int]
     what: str  # "fmi2GetReal ['omega2']", for the message of a failure
     native: Any = None
-    inline: Callable[[str], tuple[list[str], dict[str, Any]]] | None = None
+    inline: Callable[[str, list[str] | None], tuple[list[str], dict[str, Any], bool]] | None = None
 
 
 class Backend(Protocol):
@@ -161,18 +162,30 @@ class Engine:
         """One part's statements (its objects named with the prefix ``p`` in ``names``)."""
         batch, copies = part.batch, part.copies
         names.update({f"{p}buf": batch.buffer, f"{p}call": batch.call, f"{p}comp": part.comp, f"{p}what": batch.what})
-        if batch.inline is None:
-            call = [f"status = {p}call()"]
-        else:
-            inline, used = batch.inline(p)
-            names.update(used)
-            call = ["status = 0", *inline]
-        if self.trace is not None:
-            call.append(f"trace({p}comp, {p}what, list({p}buf), status)")
-        call.append(f"if status > WARNING: raise CallFailedError({p}comp, {p}what)")
         for k, c in enumerate(copies):
             names[f"{p}src{k}"] = c.source[0]
             names[f"{p}ring{k}"] = c.ring
+        # A set whose values come straight from their cells: an inline call takes them from there (no
+        # copy into the buffer first), unless a trace is to see the buffer.
+        direct = (batch.inline is not None and self.trace is None and copies and part.sent is None
+                  and all(c.ring is None for c in copies))
+        if batch.inline is None:
+            call, can_fail = [f"status = {p}call()"], True
+        else:
+            values = None
+            if direct:
+                values = [""] * len(copies)
+                for k, c in enumerate(copies):
+                    values[c.index] = f"{p}src{k}[{c.source[1]}]"
+            inline, used, can_fail = batch.inline(p, values)
+            names.update(used)
+            call = ["status = 0", *inline] if can_fail or self.trace is not None else list(inline)
+        if self.trace is not None:
+            call.append(f"trace({p}comp, {p}what, list({p}buf), status)")
+        if can_fail:
+            call.append(f"if status > WARNING: raise CallFailedError({p}comp, {p}what)")
+        if direct:
+            return call
         if part.sent is not None:  # a Boolean or Integer set: only when a value changed
             names[f"{p}sent"] = part.sent
             new = "".join(f"{p}src{k}[{c.source[1]}], " for k, c in enumerate(copies))
