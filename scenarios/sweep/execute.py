@@ -84,9 +84,22 @@ def connect(workers: int | None = None, scheduler: str | None = None) -> Iterato
                                silence_logs=logging.ERROR)
     try:
         with Client(cluster) as client:
-            yield client
+            try:
+                yield client
+            finally:
+                with contextlib.suppress(Exception):  # a cluster already gone has nothing to say
+                    client.run(_quiet_at_shutdown, on_error="ignore")
     finally:
         cluster.close()
+
+
+def _quiet_at_shutdown() -> None:
+    """In each worker, before the cluster closes: no log of its heartbeat to a scheduler that closed first.
+
+    distributed's shutdown races there and logs the failure with a traceback (dask/distributed#7105),
+    which is not the user's to read; the runs' own errors come back through their futures.
+    """
+    logging.getLogger("distributed.worker").setLevel(logging.CRITICAL)
 
 
 @contextmanager
