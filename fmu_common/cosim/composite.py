@@ -58,13 +58,13 @@ class InProcess:
     needs only to be finite), and drops their per-instant caches; a value it would refuse goes
     through the member's own setter, which logs the refusal. A doStep is the member's
     :meth:`~fmu_common.slave.DriveSlave.advance` (the composite checked the step for all).
-    ``word`` is the status word the members share with the composite: a call's status is what it
-    recorded there (the members write fmi2Error into it with their log line). Each batch also
+    A call's status is what the member recorded in its status word, the composite's (the members
+    write fmi2Error into it with their log line). Each batch also
     says how to do its call inline, for the engine's generated code.
     """
 
-    def __init__(self, members: Mapping[str, DriveSlave], host: Mapping[str, Any], word: Callable[[], Any]) -> None:
-        self.members, self.host, self.word = members, host, word
+    def __init__(self, members: Mapping[str, DriveSlave], host: Mapping[str, Any]) -> None:
+        self.members, self.host = members, host
 
     def batches(self, comp: str, names: Sequence[str], setter: bool) -> list[Batch]:
         if comp == HOST:
@@ -107,7 +107,7 @@ class InProcess:
         return Batch(kind, tuple(names), buffer, read, f"get{kind} {names}", inline=inline)
 
     def _set(self, slave: DriveSlave, kind: str, names: list[str], vrs: list[int]) -> Batch:
-        state, now, word = slave.__dict__, slave._now, self.word
+        state, now = slave.__dict__, slave._now
         checked = getattr(slave, f"set_{kind.lower()}")
         buffer = [0.0] * len(names)
 
@@ -116,7 +116,7 @@ class InProcess:
                 value = buffer[j]
                 if kind == "Real" and value - value != 0.0:  # not finite: the member refuses it, with its log line
                     checked(vrs, buffer)
-                    return word()[0]
+                    return slave._status_word[0]
                 state[name] = value
             now.clear()
             return 0
@@ -213,7 +213,7 @@ class CompositeSlave(DriveSlave):
                                   tuple((_split(s), _split(d)) for s, d in self.connections) + tuple(wiring_inputs))
         self._fmi_schedule = schedule(self._fmi_wiring, "gauss-seidel")
         engine = self._fmi_engine = Engine(self._fmi_wiring, self._fmi_schedule,
-                                           InProcess(self._fmi_members, self.__dict__, self._word))
+                                           InProcess(self._fmi_members, self.__dict__))
         # An output is read when a host asks, after the evaluation of the current time (which sets every
         # connected input; a host that reads none costs none of their getters): a signal the evaluation
         # read is its cell, the master's recorded value; any other, the member's getter then.
@@ -250,38 +250,23 @@ class CompositeSlave(DriveSlave):
         self._fmi_forward[ref] = (member, var.value_reference)
 
     # ------------------------------------------------------------------ the composite's values
+    # The reads evaluate the current time first when they ask for an output (the boundary's guard
+    # of DriveSlave turns what escapes into fmi2Error, as for any entry point).
     def get_real(self, vrs: list[int]) -> list[float]:
-        try:
-            if not self._evaluated and not self._fmi_outputs.isdisjoint(vrs):
-                self._evaluate()
-        except BaseException as exc:  # noqa: BLE001
-            return self._escaped("get_real", exc, [0.0] * len(vrs))
+        self._evaluate_for(vrs)
         return super().get_real(vrs)
 
-    get_real._never_raises = True  # type: ignore[attr-defined]
-
     def get_integer(self, vrs: list[int]) -> list[int]:
-        try:
-            if not self._evaluated and not self._fmi_outputs.isdisjoint(vrs):
-                self._evaluate()
-        except BaseException as exc:  # noqa: BLE001
-            return self._escaped("get_integer", exc, [0] * len(vrs))
+        self._evaluate_for(vrs)
         return super().get_integer(vrs)
 
-    get_integer._never_raises = True  # type: ignore[attr-defined]
-
     def get_boolean(self, vrs: list[int]) -> list[bool]:
-        try:
-            if not self._evaluated and not self._fmi_outputs.isdisjoint(vrs):
-                self._evaluate()
-        except BaseException as exc:  # noqa: BLE001
-            return self._escaped("get_boolean", exc, [False] * len(vrs))
+        self._evaluate_for(vrs)
         return super().get_boolean(vrs)
 
-    get_boolean._never_raises = True  # type: ignore[attr-defined]
-
-    def _word(self) -> Any:
-        return self._status_word
+    def _evaluate_for(self, vrs: list[int]) -> None:
+        if not self._evaluated and not self._fmi_outputs.isdisjoint(vrs):
+            self._evaluate()
 
     def _evaluate(self) -> None:
         # for a read of the outputs: a member that refuses a value stops the loop, as inside a step
